@@ -1,0 +1,1 @@
+"""The ateams command line."""

@@ -1,0 +1,1 @@
+"""population_store package."""
