@@ -43,8 +43,8 @@ class Plan:
         """A canonical identity string: branch and metres for the stops, then waits and depot."""
         s1, s2 = self.stop1, self.stop2
         return (
-            f"{s1.branch}@{round(s1.s_km * 1000)}|{s2.branch}@{round(s2.s_km * 1000)}"
-            f"|{self.wait1_min}|{self.wait2_min}|{self.depot}"
+            f"{s1.branch}@{round(s1.s_km * 1000)},{s2.branch}@{round(s2.s_km * 1000)}"
+            f",w{self.wait1_min},w{self.wait2_min},d{self.depot}"
         )
 
 

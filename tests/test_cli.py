@@ -1,0 +1,91 @@
+"""The CLI through a subprocess, as a user runs it."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ATEAMS = [shutil.which("ateams") or str(Path(sys.executable).with_name("ateams"))]
+PLAN = "4.99,11.65,14.70,4.02,20,20,1"
+
+
+def run(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([*ATEAMS, *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_evaluate_prints_table_and_writes_json(tmp_path: Path) -> None:
+    out = tmp_path / "ev.json"
+    r = run("evaluate", "--scenario", "scenario1", "--params", PLAN, "--budget", "10", "--json", str(out))
+    assert r.returncode == 0, r.stderr
+    for label in ("objective (gap T_UGV - T_UAV)", "UGV energy", "UAV recharges on the UGV", "dropped"):
+        assert label in r.stdout
+    ev = json.loads(out.read_text())
+    for field in ("scenario", "params", "feasible", "reasons", "objective_min", "total_time_min", "dropped"):
+        assert field in ev
+    assert set(ev["ugv"]) >= {"travel_time_min", "energy_mj", "targets_visited", "targets", "stops"}
+    assert set(ev["uav"]) >= {
+        "travel_time_min",
+        "energy_kj",
+        "recharges_on_ugv",
+        "recharges_at_depots",
+        "targets_visited",
+        "targets",
+        "route",
+    }
+    node = ev["uav"]["route"][0]
+    assert set(node) == {"kind", "id", "x_km", "y_km", "arrive_min", "depart_min", "rode", "energy_used_kj"}
+    assert ev["scenario"] == "scenario1" and len(ev["params"]) == 7 and ev["feasible"] is True
+    # The canonical params are accepted as input as they are.
+    again = run("evaluate", "--params", ",".join(str(v) for v in ev["params"]), "--time-limit", "0.2")
+    assert again.returncode == 0, again.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (
+            ["evaluate", "--params", "4.99,11.65,14.70,4.02,60,20,1"],
+            "w1 = 60 min is outside the wait range [2, 50]",
+        ),
+        (["evaluate", "--params", "4.99,11.65"], "expected 7 comma-separated numbers"),
+        (["evaluate", "--params", "a,11.65,14.70,4.02,20,20,1"], "s1x = 'a' is not a number"),
+        (["evaluate", "--scenario", "nope", "--params", PLAN], "unknown scenario 'nope'"),
+        (["evaluate", "--params", PLAN, "--time-limit", "1", "--budget", "3"], "not both"),
+        (["evaluate", "--params", PLAN, "--budget", "0"], "solver setting budget"),
+        (["scenarios", "show", "nope"], "unknown scenario 'nope'"),
+    ],
+)
+def test_bad_input_one_line_exit_2(args: list[str], needle: str) -> None:
+    r = run(*args)
+    assert r.returncode == 2
+    assert needle in r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_bad_scenario_file_one_line(tmp_path: Path) -> None:
+    p = tmp_path / "bad.toml"
+    p.write_text('name = "x"\n[roads]\nhome = [[0, 0]]\n')
+    r = run("evaluate", "--scenario", str(p), "--params", PLAN)
+    assert r.returncode == 2 and "field roads.home" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_scenarios_list_and_show_json() -> None:
+    r = run("scenarios")
+    assert r.returncode == 0
+    for name in ("scenario1", "scenario2", "scenario3"):
+        assert name in r.stdout
+    shown = run("scenarios", "show", "scenario3", "--json")
+    assert shown.returncode == 0
+    data = json.loads(shown.stdout)
+    assert data["name"] == "scenario3" and data["stop1"] == {"branch": "b1", "orders": [0, 1]}
+
+
+def test_every_command_has_help_with_an_example() -> None:
+    for cmd in (["evaluate"], ["scenarios"], ["scenarios", "show"]):
+        r = run(*cmd, "--help")
+        assert r.returncode == 0 and "Example: ateams" in r.stdout, cmd
