@@ -27,10 +27,10 @@ from scenarios import builtin_names, load_scenario
 from scenarios.model import SolverSettings
 
 
-def _reference(job: tuple[str, list[float], float]) -> tuple[int, float]:
+def _reference(job: tuple[str, list[float], float]) -> tuple[int, float, float]:
     name, params, seconds = job
     ev = evaluate(load_scenario(name), params, SolverSettings(mode="wall_time", time_limit_s=seconds))
-    return len(ev.dropped), ev.uav.travel_time_min
+    return len(ev.dropped), ev.uav.travel_time_min, ev.solver.solve_time_s
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {i + 1}/{n_ref}", end="\r", flush=True)
     print()
     rows = []
-    for (name, k, params), (ref_drop, ref_t) in zip(cases, refs, strict=True):
+    for (name, k, params), (ref_drop, ref_t, ref_s) in zip(cases, refs, strict=True):
         scenario = load_scenario(name)
         t0 = time.perf_counter()
         ev = evaluate(scenario, params)
@@ -75,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
                 ref_dropped=ref_drop,
                 t_uav=ev.uav.travel_time_min,
                 ref_t_uav=ref_t,
+                ref_s=ref_s,
                 rel=rel,
                 repeat=same,
             )
@@ -127,13 +128,14 @@ def render(rows: list[dict], args: argparse.Namespace, command: str) -> str:
         "",
         "## Every plan",
         "",
-        "| scenario | # | key | time s | dropped (ref) | T_UAV min (ref) | rel diff |",
-        "|---|---|---|---|---|---|---|",
+        "| scenario | # | key | time s | ref time s | dropped (ref) | T_UAV min (ref) | rel diff |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['scenario']} | {r['plan']} | `{r['key']}` | {r['time_s']:.3f} | {r['dropped']} "
-            f"({r['ref_dropped']}) | {r['t_uav']:.2f} ({r['ref_t_uav']:.2f}) | {100 * r['rel']:.2f}% |"
+            f"| {r['scenario']} | {r['plan']} | `{r['key']}` | {r['time_s']:.3f} | {r['ref_s']:.1f} "
+            f"| {r['dropped']} ({r['ref_dropped']}) | {r['t_uav']:.2f} ({r['ref_t_uav']:.2f}) "
+            f"| {100 * r['rel']:.2f}% |"
         )
     return "\n".join(lines) + "\n"
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 from typing import Annotated
 
@@ -12,7 +13,15 @@ from rich.console import Console
 
 from agents.cli.errors import fail, one_line_errors
 from agents.cli.tables import evaluation_table, print_table, route_table, scenarios_table
-from inner_solver import evaluate, parse_params
+from agents.process import run_agent
+from agents.router import run_router
+from agents.run import default_workers, new_run_id, run_team
+from agents.worker import run_worker
+from inner_solver import Evaluation, evaluate, parse_params
+from population_store.bus import BusOptions
+from population_store.protocol import RunConfig
+from population_store.service import run_store
+from population_store.sqlite_store import SqliteStore
 from scenarios import builtin_names, load_scenario
 from scenarios.loader import describe_validation_error
 from scenarios.model import SolverSettings
@@ -125,5 +134,183 @@ def scenarios_show(
         print(f"off-road targets: {', '.join(t.id for t in sc.targets)}")
 
 
+# -- the team's processes ------------------------------------------------------------------
+ConnectOpt = Annotated[list[str], typer.Option("--connect", help="zenoh endpoint(s) to connect to")]
+ListenOpt = Annotated[list[str], typer.Option("--listen", help="zenoh endpoint(s) to listen on")]
+ConfigOpt = Annotated[Path | None, typer.Option("--config", help="a zenoh JSON5 config file")]
+RunOpt = Annotated[str, typer.Option("--run", help="the run id to join")]
+
+
+def _bus(connect: list[str], listen: list[str], config: Path | None) -> BusOptions:
+    return BusOptions(connect=tuple(connect), listen=tuple(listen), config_file=config)
+
+
+def _logging(level: str = "INFO") -> None:
+    logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+
+
+@app.command("router")
+def router_cmd(
+    listen: ListenOpt = ["tcp/127.0.0.1:7447"],  # noqa: B006
+    connect: ConnectOpt = [],  # noqa: B006
+    config: ConfigOpt = None,
+) -> None:
+    """Run a zenoh router (loopback by default).
+
+    Example: ateams router --listen tcp/127.0.0.1:7447
+    """
+    _logging()
+    raise typer.Exit(run_router(_bus(connect, listen, config)))
+
+
+def _run_config(
+    run: str,
+    scenario: str,
+    population_size: int,
+    rounds: int,
+    max_evals: int | None,
+    max_minutes: float | None,
+    seed: int,
+    time_limit: float | None,
+    budget: int | None,
+) -> RunConfig:
+    sc = load_scenario(scenario)
+    solver = solver_settings(sc.solver, time_limit, budget, None, None)
+    sc = sc.model_copy(update={"solver": solver})
+    return RunConfig(
+        run=run,
+        scenario=sc.model_dump(mode="json"),
+        population_size=population_size,
+        rounds=rounds,
+        max_evals=max_evals,
+        max_minutes=max_minutes,
+        seed=seed,
+    )
+
+
+@app.command("store")
+@one_line_errors
+def store_cmd(
+    db: Annotated[Path, typer.Option(help="the SQLite database (created, or resumed)")],
+    run: RunOpt,
+    connect: ConnectOpt = [],  # noqa: B006
+    listen: ListenOpt = [],  # noqa: B006
+    config: ConfigOpt = None,
+    scenario: Annotated[str, typer.Option(help="for a new run")] = "scenario1",
+    population_size: Annotated[int, typer.Option(help="for a new run")] = 30,
+    rounds: Annotated[int, typer.Option(help="rounds without improvement before stopping")] = 5,
+    max_evals: Annotated[int | None, typer.Option(help="stop after this many evaluations")] = None,
+    max_minutes: Annotated[float | None, typer.Option(help="stop after this many minutes")] = None,
+    seed: int = 0,
+    time_limit: Annotated[float | None, typer.Option("--time-limit", help="inner solver wall time")] = None,
+    budget: Annotated[int | None, typer.Option(help="inner solver deterministic budget")] = None,
+) -> None:
+    """Serve the population store of a run (creates it on a new database, resumes an old one).
+
+    Example: ateams store --db run.sqlite --run demo --connect tcp/127.0.0.1:7447 --scenario scenario3
+    """
+    _logging()
+    cfg = _run_config(
+        run, scenario, population_size, rounds, max_evals, max_minutes, seed, time_limit, budget
+    )
+    raise typer.Exit(run_store(_bus(connect, listen, config), run, db, cfg))
+
+
+@app.command("worker")
+@one_line_errors
+def worker_cmd(
+    run: RunOpt,
+    connect: ConnectOpt = [],  # noqa: B006
+    listen: ListenOpt = [],  # noqa: B006
+    config: ConfigOpt = None,
+    evaluator: Annotated[str, typer.Option(help="inner, or sleep:SECONDS (a stand-in for tests)")] = "inner",
+) -> None:
+    """Lease evaluation jobs and solve them with the inner solver.
+
+    Example: ateams worker --connect tcp/127.0.0.1:7447 --run demo
+    """
+    _logging()
+    raise typer.Exit(run_worker(_bus(connect, listen, config), run, evaluator))
+
+
+@app.command("agent")
+def agent_cmd(
+    kind: Annotated[str, typer.Argument(help="constructor, ga, nm or destroyer")],
+    run: RunOpt,
+    connect: ConnectOpt = [],  # noqa: B006
+    listen: ListenOpt = [],  # noqa: B006
+    config: ConfigOpt = None,
+    seed: Annotated[int | None, typer.Option(help="default: the run's seed")] = None,
+) -> None:
+    """Start one agent; started while a search runs, it attaches to it.
+
+    Example: ateams agent nm --connect tcp/127.0.0.1:7447 --run demo
+    """
+    from agents.search import AGENTS
+
+    if kind not in AGENTS:
+        raise fail(f"unknown agent kind {kind!r}: use one of {', '.join(AGENTS)}")
+    _logging()
+    raise typer.Exit(run_agent(_bus(connect, listen, config), run, kind, seed=seed))
+
+
+@app.command("run")
+@one_line_errors
+def run_cmd(
+    scenario: Annotated[str, typer.Option(help="a built-in name or a .toml/.json file")] = "scenario1",
+    workers: Annotated[int, typer.Option(help="evaluation workers (default: cores)")] = default_workers(),
+    seed: int = 0,
+    max_evals: Annotated[int | None, typer.Option(help="stop after this many evaluations")] = None,
+    max_minutes: Annotated[float | None, typer.Option(help="stop after this many minutes")] = None,
+    time_limit: Annotated[
+        float | None, typer.Option("--time-limit", help="inner solver wall time (s)")
+    ] = None,
+    budget: Annotated[int | None, typer.Option(help="inner solver deterministic budget")] = None,
+    population_size: int = 30,
+    rounds: Annotated[int, typer.Option(help="rounds of n evaluations without improvement")] = 5,
+    out: Annotated[Path, typer.Option(help="where result.json and store.sqlite go")] = Path("out"),
+    listen: Annotated[
+        str | None, typer.Option(help="the router's endpoint (default: a free loopback port)")
+    ] = None,
+    run: Annotated[str | None, typer.Option("--run", help="the run id (default: a new one)")] = None,
+    resume: Annotated[bool, typer.Option(help="continue the run recorded in --out")] = False,
+    evaluator: Annotated[str, typer.Option(help="inner, or sleep:SECONDS")] = "inner",
+) -> None:
+    """Run the whole A-Team on this machine until it converges or hits a limit.
+
+    Example: ateams run --scenario scenario1 --workers 2 --seed 1 --out out
+    """
+    if resume:
+        recorded = SqliteStore.read_config(out / "store.sqlite") if (out / "store.sqlite").exists() else None
+        if recorded is None:
+            raise fail(f"--resume: no run recorded in {out / 'store.sqlite'}")
+        cfg = recorded
+    else:
+        cfg = _run_config(
+            run or new_run_id(),
+            scenario,
+            population_size,
+            rounds,
+            max_evals,
+            max_minutes,
+            seed,
+            time_limit,
+            budget,
+        )
+    result = run_team(cfg, out, workers, listen, evaluator=evaluator, resume=resume)
+    best = result["best"]
+    print(
+        f"stopped: {result['stop_reason']} after {result['evaluations']} evaluations, "
+        f"{result['wall_time_s']:.0f} s"
+    )
+    if best:
+        print_table(evaluation_table(Evaluation.model_validate(best)))
+    print(f"wrote {out / 'result.json'}")
+
+
 def main() -> None:
     app()
+
+
+if __name__ == "__main__":
+    main()

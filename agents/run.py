@@ -1,0 +1,167 @@
+"""``ateams run``: the whole team on loopback as child processes, progress, result, clean-up."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from population_store.bus import BusOptions, Keys, open_session
+from population_store.protocol import ProtocolError, RunConfig, Stats, decode
+from population_store.ranking import sort_members
+from population_store.sqlite_store import SqliteStore
+
+AGENT_KINDS = ("constructor", "ga", "nm", "destroyer")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Team:
+    """The child processes of one run, stopped together."""
+
+    procs: list[tuple[str, subprocess.Popen]] = field(default_factory=list)
+    log_dir: Path | None = None
+
+    def start(self, name: str, args: list[str]) -> subprocess.Popen:
+        out = open(self.log_dir / f"{name}.log", "ab") if self.log_dir else subprocess.DEVNULL  # noqa: SIM115
+        p = subprocess.Popen(
+            [sys.executable, "-m", "agents.cli.main", *args],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+        self.procs.append((name, p))
+        return p
+
+    def stop(self, grace_s: float = 5.0) -> None:
+        for _, p in self.procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        end = time.monotonic() + grace_s
+        for _, p in self.procs:
+            try:
+                p.wait(max(0.1, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def run_team(
+    config: RunConfig,
+    out: Path,
+    workers: int,
+    listen: str | None,
+    evaluator: str = "inner",
+    progress: bool = True,
+    resume: bool = False,
+) -> dict:
+    """Run a search to its end and write ``out/result.json``; return that result."""
+    out.mkdir(parents=True, exist_ok=True)
+    db = out / "store.sqlite"
+    if not resume:
+        SqliteStore(db, config).close()  # the run is created here, so children only join
+    else:
+        config = SqliteStore.read_config(db) or config
+    run = config.run
+    endpoint = listen or f"tcp/127.0.0.1:{free_port()}"
+    bus = ["--connect", endpoint, "--run", run]
+    team = Team(log_dir=out)
+    started = time.monotonic()
+    print(f"run {run}: endpoint {endpoint}  (join with: --connect {endpoint} --run {run})", flush=True)
+    interrupted = False
+    try:
+        team.start("router", ["router", "--listen", endpoint])
+        opts = BusOptions(connect=(endpoint,))
+        with open_session(opts, deadline_s=20) as session:
+            stats_box: dict[str, Stats] = {}
+            done = threading.Event()
+
+            def on_stats(sample) -> None:
+                try:
+                    st = decode(sample.payload.to_bytes(), Stats, run=run)
+                except ProtocolError:
+                    return
+                stats_box["last"] = st
+                if st.stopped:
+                    done.set()
+
+            _sub = session.declare_subscriber(Keys(run).stats, on_stats)
+            store = team.start("store", ["store", "--db", str(db), *bus])
+            for kind in AGENT_KINDS:
+                team.start(kind, ["agent", kind, *bus])
+            for i in range(workers):
+                team.start(f"worker{i}", ["worker", "--evaluator", evaluator, *bus])
+            last_print = 0.0
+            while not done.wait(0.5):
+                if store.poll() is not None:
+                    break
+                st = stats_box.get("last")
+                if progress and st and time.monotonic() - last_print >= 2.0:
+                    last_print = time.monotonic()
+                    best = (
+                        f"{st.best.objective_min:.2f} min"
+                        if st.best and st.best.feasible
+                        else "none feasible"
+                    )
+                    print(
+                        f"[{st.elapsed_s:6.0f} s] evaluations {st.evaluations} ({st.evals_per_s:.1f}/s), "
+                        f"in flight {st.in_flight}, queued {st.queued}, population {st.population} "
+                        f"({st.feasible} feasible), best {best}",
+                        flush=True,
+                    )
+            store.wait(30)
+    except KeyboardInterrupt:
+        interrupted = True
+        print("interrupted: stopping every process", file=sys.stderr)
+    finally:
+        team.stop()
+    result = build_result(db, time.monotonic() - started, interrupted)
+    (out / "result.json").write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def build_result(db: Path, wall_time_s: float, interrupted: bool = False) -> dict:
+    """The result file, from the store's database."""
+    config = SqliteStore.read_config(db)
+    store = SqliteStore.create_or_open(db, config)
+    try:
+        best = store.best()
+        members = sort_members([store.archive[k] for k in store.population])
+        return {
+            "run": config.run,
+            "best": store.evaluations.get(best.key) if best else None,
+            "population": [m.model_dump() for m in members],
+            "agents": {
+                a: {"kind": s.kind, "evaluations_asked": s.asked, "improvements": s.improvements}
+                for a, s in sorted(store.agents.items())
+            },
+            "evaluations": store.evaluated,
+            "wall_time_s": wall_time_s,
+            "stop_reason": "interrupted" if interrupted and not store.stopped else store.stop_reason,
+            "scenario": config.scenario,
+            "history": store.history,
+            "settings": config.model_dump(exclude={"scenario"}),
+        }
+    finally:
+        store.close()
+
+
+def new_run_id() -> str:
+    return f"r{uuid.uuid4().hex[:8]}"
+
+
+def default_workers() -> int:
+    return os.cpu_count() or 1

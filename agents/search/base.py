@@ -1,0 +1,49 @@
+"""What an agent's search logic sees: a small context, so it runs with or without a bus."""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from agents.search.space import ParamSpace
+from population_store.protocol import Member
+
+
+class Context(Protocol):
+    """The capabilities the process wrapper (or a test) gives an agent."""
+
+    space: ParamSpace
+    capacity: int
+    rng: np.random.Generator
+
+    def population(self) -> list[Member]:
+        """The current population, sorted best first."""
+        ...
+
+    def evaluate(self, candidates: list[list[float]]) -> list[Member | None]:
+        """Submit and wait; None for a candidate that was rejected (or when the run stopped)."""
+        ...
+
+    def remove(self, keys: list[str], reason: str) -> int: ...
+
+    def wait_for_change(self, timeout_s: float) -> None:
+        """Block until the population changes or the timeout passes."""
+        ...
+
+
+class Agent(Protocol):
+    """An agent's search logic: one step of work per call."""
+
+    kind: str
+
+    def step(self, ctx: Context) -> None: ...
+
+
+def penalised(m: Member | None) -> float:
+    """A scalar to minimise: feasible objective, or infeasible plans far behind."""
+    if m is None:
+        return 1e9
+    if m.feasible:
+        return m.objective_min
+    return 1e4 + 1e3 * m.dropped + 1e2 * m.ugv_over_mj + m.objective_min

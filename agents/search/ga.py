@@ -1,0 +1,50 @@
+"""GA improver: tournament selection, blend crossover, Gaussian mutation; the depot is an
+integer gene inherited from a parent or mutated to another depot."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents.search.base import Context
+from agents.search.space import DEPOT
+from population_store.protocol import Member
+
+BATCH = 4
+TOURNAMENT = 3
+ALPHA = 0.3  # BLX-alpha
+MUTATION_RATE = 0.2
+MUTATION_SIGMA = 0.1  # of each gene's range
+DEPOT_MUTATION = 0.1
+
+
+class GAImprover:
+    kind = "ga"
+
+    def children(self, pop: list[Member], ctx: Context, n: int = BATCH) -> list[list[float]]:
+        rng, space = ctx.rng, ctx.space
+        out = []
+        for _ in range(n):
+            a, b = (np.array(self._select(pop, rng).params) for _ in range(2))
+            lo, hi = np.minimum(a, b), np.maximum(a, b)
+            d = hi - lo
+            child = rng.uniform(lo - ALPHA * d, hi + ALPHA * d)
+            child[DEPOT] = a[DEPOT] if rng.random() < 0.5 else b[DEPOT]
+            mutate = rng.random(7) < MUTATION_RATE
+            child = child + mutate * rng.normal(0.0, MUTATION_SIGMA, 7) * space.span
+            if rng.random() < DEPOT_MUTATION:
+                child[DEPOT] = rng.choice([d for d in (1, 2, 3) if d != int(child[DEPOT])])
+            out.append(space.clip(child))
+        return out
+
+    @staticmethod
+    def _select(pop: list[Member], rng: np.random.Generator) -> Member:
+        """Tournament on rank: the population is sorted best first."""
+        picks = rng.integers(0, len(pop), TOURNAMENT)
+        return pop[int(picks.min())]
+
+    def step(self, ctx: Context) -> None:
+        pop = ctx.population()
+        if len(pop) < 2:
+            ctx.wait_for_change(2.0)
+            return
+        ctx.evaluate(self.children(pop, ctx))

@@ -1,0 +1,124 @@
+"""The one zenoh helper every process uses: flags to config, keys, request/reply, codec.
+
+Loopback and no multicast scouting by default; sessions are always opened with
+``with`` (a process with an unclosed callback subscriber hangs at exit).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TypeVar
+
+import zenoh
+from pydantic import BaseModel
+
+from population_store.protocol import ProtocolError, decode, encode
+
+M = TypeVar("M", bound=BaseModel)
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+
+
+@dataclass(frozen=True)
+class BusOptions:
+    """The zenoh flags shared by every command."""
+
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config_file: Path | None = None
+    mode: str = "client"
+
+    def config(self) -> zenoh.Config:
+        conf = zenoh.Config.from_file(str(self.config_file)) if self.config_file else zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        if self.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        elif not self.config_file and self.mode == "client":
+            conf.insert_json5("connect/endpoints", json.dumps([DEFAULT_ROUTER]))
+        if self.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        elif not self.config_file:
+            # Never the default (all interfaces): a client listens nowhere, a router on loopback.
+            conf.insert_json5(
+                "listen/endpoints", json.dumps([DEFAULT_ROUTER] if self.mode == "router" else [])
+            )
+        return conf
+
+
+def open_session(opts: BusOptions, deadline_s: float = 10.0) -> zenoh.Session:
+    """Open a session, retrying until the router answers or the deadline passes."""
+    end = time.monotonic() + deadline_s
+    while True:
+        try:
+            return zenoh.open(opts.config())
+        except zenoh.ZError as exc:
+            if time.monotonic() >= end:
+                raise ConnectionError(f"cannot reach a zenoh router at {list(opts.connect)}: {exc}") from None
+            time.sleep(0.2)
+
+
+class Keys:
+    """The key space of one run, under ``ateams/<run>/``."""
+
+    def __init__(self, run: str) -> None:
+        self.run = run
+        self.root = f"ateams/{run}"
+
+    def __getattr__(self, name: str) -> str:
+        if name in (
+            "population",
+            "submit",
+            "jobs",
+            "complete",
+            "remove",
+            "config",
+            "control",
+            "stats",
+            "results",
+        ):
+            return f"{self.root}/{name}"
+        raise AttributeError(name)
+
+    def evaluated(self, agent: str) -> str:
+        return f"{self.root}/evaluated/{agent}"
+
+    def alive(self, role: str, ident: str) -> str:
+        return f"{self.root}/alive/{role}/{ident}"
+
+    @property
+    def alive_all(self) -> str:
+        return f"{self.root}/alive/**"
+
+
+def request(
+    session: zenoh.Session, key: str, msg: BaseModel, reply_type: type[M], timeout_s: float = 5.0
+) -> M:
+    """One query, one decoded reply; raises ProtocolError or TimeoutError."""
+    replies = session.get(key, payload=encode(msg), timeout=timeout_s)
+    for reply in replies:
+        if reply.ok is not None:
+            return decode(reply.ok.payload.to_bytes(), reply_type)
+        err = reply.err.payload.to_bytes().decode("utf-8", "replace") if reply.err else "unknown error"
+        if err == "Timeout":
+            raise TimeoutError(f"{key}: no answer within {timeout_s} s")
+        raise ProtocolError(f"{key}: {err}")
+    raise TimeoutError(f"{key}: nobody answers (is the store running?)")
+
+
+def request_retry(
+    session: zenoh.Session, key: str, msg: BaseModel, reply_type: type[M], deadline_s: float = 60.0
+) -> M:
+    """``request`` until it is answered: the store may be restarting, the router reconnecting."""
+    end = time.monotonic() + deadline_s
+    delay = 0.05
+    while True:
+        try:
+            return request(session, key, msg, reply_type)
+        except TimeoutError:
+            if time.monotonic() >= end:
+                raise
+            time.sleep(delay)
+            delay = min(1.0, delay * 2)

@@ -1,0 +1,188 @@
+"""Wire messages: pydantic models with a version field and the run id, encoded with msgpack.
+
+A message that fails to decode or validate raises ProtocolError: the receiver
+answers a query with ``reply_err`` and drops a sample with a logged reason.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal, TypeVar
+
+import msgpack
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+VERSION = 1
+MAX_MESSAGE_BYTES = 1 << 20
+M = TypeVar("M", bound=BaseModel)
+
+
+class ProtocolError(ValueError):
+    """A message that is not ours: garbage, wrong version, foreign run, too large."""
+
+
+class Message(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    v: Literal[1] = VERSION
+    run: str = Field(min_length=1, max_length=128)
+
+
+class Member(BaseModel):
+    """One population member, as the store ranks and publishes it."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    key: str
+    params: list[float]
+    feasible: bool
+    objective_min: float
+    total_time_min: float
+    dropped: int
+    ugv_over_mj: float
+    agent: str
+    created_s: float  # seconds since the run started
+    eval_index: int  # the order in which it was evaluated
+
+
+class ConfigRequest(Message):
+    pass
+
+
+class RunConfig(Message):
+    """The run's settings, fixed when it is created; every joining process asks for them."""
+
+    scenario: dict[str, Any]
+    population_size: int = 30
+    rounds: int = 5
+    max_evals: int | None = None
+    max_minutes: float | None = None
+    seed: int = 0
+    lease_s: float = 30.0
+
+
+class SubmitRequest(Message):
+    agent: str
+    kind: str
+    candidates: list[list[float]] = Field(max_length=1000)
+
+
+class SubmitItem(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    key: str | None = None
+    error: str | None = None
+    member: Member | None = None  # known already: answered from the archive
+
+
+class SubmitReply(Message):
+    items: list[SubmitItem]
+    stopped: bool = False
+
+
+class LeaseRequest(Message):
+    worker: str
+
+
+class Job(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    job_id: int
+    key: str
+    params: list[float]
+    attempt: int
+
+
+class LeaseReply(Message):
+    job: Job | None = None
+    stopped: bool = False
+
+
+class CompleteRequest(Message):
+    worker: str
+    job_id: int
+    key: str
+    evaluation: dict[str, Any]
+
+
+class CompleteReply(Message):
+    accepted: bool
+    duplicate: bool = False
+
+
+class ResultsRequest(Message):
+    keys: list[str] = Field(max_length=1000)
+
+
+class ResultsReply(Message):
+    members: list[Member]
+
+
+class RemoveRequest(Message):
+    agent: str
+    keys: list[str] = Field(max_length=10000)
+    reason: str = ""
+
+
+class RemoveReply(Message):
+    removed: int
+
+
+class PopulationRequest(Message):
+    pass
+
+
+class PopulationSnapshot(Message):
+    seq: int
+    members: list[Member]
+    stopped: bool = False
+    stop_reason: str | None = None
+
+
+class PopulationUpdate(Message):
+    seq: int
+    added: list[Member] = []
+    removed: list[str] = []
+    best: Member | None = None
+
+
+class Evaluated(Message):
+    member: Member
+
+
+class Control(Message):
+    action: Literal["stop"]
+    reason: str
+
+
+class Stats(Message):
+    elapsed_s: float
+    evaluations: int
+    queued: int
+    in_flight: int
+    evals_per_s: float
+    population: int
+    feasible: int
+    best: Member | None = None
+    stopped: bool = False
+    stop_reason: str | None = None
+
+
+def encode(msg: BaseModel) -> bytes:
+    return msgpack.packb(msg.model_dump(mode="json"), use_bin_type=True)
+
+
+def decode(data: bytes, model: type[M], run: str | None = None) -> M:
+    """Decode and validate; raise ProtocolError with the reason."""
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise ProtocolError(f"message of {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}")
+    try:
+        raw = msgpack.unpackb(data, raw=False)
+    except Exception as exc:  # msgpack raises several unrelated types on garbage
+        raise ProtocolError(f"not msgpack: {exc}") from None
+    if not isinstance(raw, dict):
+        raise ProtocolError(f"expected a map, got {type(raw).__name__}")
+    if raw.get("v") != VERSION:
+        raise ProtocolError(f"unsupported message version {raw.get('v')!r} (this is {VERSION})")
+    if run is not None and raw.get("run") != run:
+        raise ProtocolError(f"message for run {raw.get('run')!r}, this is run {run!r}")
+    try:
+        return model.model_validate(raw)
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        raise ProtocolError(f"invalid {model.__name__}: {'.'.join(map(str, e['loc']))}: {e['msg']}") from None

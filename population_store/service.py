@@ -1,0 +1,225 @@
+"""``ateams store``: the population store served on the zenoh bus.
+
+Queryables (under ``ateams/<run>/``): config, submit, jobs, complete, results, remove,
+population. Publications: population (updates), evaluated/<agent>, stats, control.
+A malformed, foreign or oversized request gets a ``reply_err`` with the reason and is
+logged; the store and its database carry on.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import zenoh
+
+from inner_solver.plan import ParamError, canonical_plan
+from population_store.bus import BusOptions, Keys, open_session
+from population_store.protocol import (
+    CompleteReply,
+    CompleteRequest,
+    ConfigRequest,
+    Control,
+    Evaluated,
+    LeaseReply,
+    LeaseRequest,
+    PopulationRequest,
+    PopulationSnapshot,
+    PopulationUpdate,
+    ProtocolError,
+    RemoveReply,
+    RemoveRequest,
+    ResultsReply,
+    ResultsRequest,
+    RunConfig,
+    Stats,
+    SubmitItem,
+    SubmitReply,
+    SubmitRequest,
+    decode,
+    encode,
+)
+from population_store.sqlite_store import SqliteStore
+from population_store.store import MemoryStore
+from scenarios.model import Scenario
+
+log = logging.getLogger("ateams.store")
+
+
+class StoreService:
+    """Binds a store to the bus. All store calls go through one lock."""
+
+    def __init__(self, session: zenoh.Session, store: MemoryStore, run: str) -> None:
+        self.session = session
+        self.store = store
+        self.keys = Keys(run)
+        self.run = run
+        self.lock = threading.Lock()
+        self.scenario = Scenario.model_validate(store.config.scenario)
+        self.rejected = 0
+        self._last_stats = (time.monotonic(), store.evaluated)
+        self.done = threading.Event()
+
+    def serve(self) -> None:
+        k = self.keys
+        handlers: dict[str, Callable[[zenoh.Query], None]] = {
+            k.config: self._wrap(ConfigRequest, self._config),
+            k.submit: self._wrap(SubmitRequest, self._submit),
+            k.jobs: self._wrap(LeaseRequest, self._lease),
+            k.complete: self._wrap(CompleteRequest, self._complete),
+            k.results: self._wrap(ResultsRequest, self._results),
+            k.remove: self._wrap(RemoveRequest, self._remove),
+            k.population: self._wrap(PopulationRequest, self._population),
+        }
+        self._queryables = [self.session.declare_queryable(key, h) for key, h in handlers.items()]
+        self._workers = self.session.liveliness().declare_subscriber(
+            f"{k.root}/alive/worker/*", self._on_worker, history=True
+        )
+        self._token = self.session.liveliness().declare_token(k.alive("store", "0"))
+
+    # -- request plumbing ----------------------------------------------------------------
+    def _wrap(self, model: type, fn: Callable) -> Callable[[zenoh.Query], None]:
+        def handler(query: zenoh.Query) -> None:
+            try:
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                msg = decode(payload, model, run=self.run)
+                with self.lock:
+                    reply = fn(msg)
+                query.reply(query.key_expr, encode(reply))
+            except ProtocolError as exc:
+                self.rejected += 1
+                log.warning("rejected %s: %s", query.key_expr, exc)
+                query.reply_err(str(exc).encode())
+            except Exception as exc:  # never let one request kill the store
+                self.rejected += 1
+                log.exception("error answering %s", query.key_expr)
+                query.reply_err(f"internal error: {type(exc).__name__}: {exc}".encode())
+
+        return handler
+
+    def _config(self, _msg: ConfigRequest) -> RunConfig:
+        return self.store.config
+
+    def _submit(self, msg: SubmitRequest) -> SubmitReply:
+        plans, items = [], []
+        for raw in msg.candidates:
+            try:
+                plan = canonical_plan(self.scenario, raw)
+                plans.append((plan.key, [float(v) for v in plan.params]))
+                items.append(None)
+            except ParamError as exc:
+                items.append(SubmitItem(error=str(exc)))
+        accepted = iter(self.store.submit(msg.agent, msg.kind, plans) if plans else [])
+        out = [it if it is not None else next(accepted) for it in items]
+        return SubmitReply(run=self.run, items=out, stopped=self.store.stopped)
+
+    def _lease(self, msg: LeaseRequest) -> LeaseReply:
+        job = self.store.lease(msg.worker, time.time())
+        return LeaseReply(run=self.run, job=job, stopped=self.store.stopped)
+
+    def _complete(self, msg: CompleteRequest) -> CompleteReply:
+        c = self.store.complete(msg.job_id, msg.key, msg.evaluation, time.time())
+        if c.member is not None:
+            update = PopulationUpdate(
+                run=self.run, seq=self.store.seq, added=[c.member], best=self.store.best()
+            )
+            self.session.put(self.keys.population, encode(update))
+            note = encode(Evaluated(run=self.run, member=c.member))
+            for agent in c.waiters:
+                self.session.put(self.keys.evaluated(agent), note)
+            self._check_stop()
+        return CompleteReply(run=self.run, accepted=c.accepted, duplicate=c.duplicate)
+
+    def _results(self, msg: ResultsRequest) -> ResultsReply:
+        return ResultsReply(
+            run=self.run, members=[self.store.archive[k] for k in msg.keys if k in self.store.archive]
+        )
+
+    def _remove(self, msg: RemoveRequest) -> RemoveReply:
+        gone = self.store.remove(msg.keys)
+        if gone:
+            log.info("%s removed %d member(s): %s", msg.agent, len(gone), msg.reason)
+            update = PopulationUpdate(run=self.run, seq=self.store.seq, removed=gone, best=self.store.best())
+            self.session.put(self.keys.population, encode(update))
+        return RemoveReply(run=self.run, removed=len(gone))
+
+    def _population(self, _msg: PopulationRequest) -> PopulationSnapshot:
+        return PopulationSnapshot(
+            run=self.run,
+            seq=self.store.seq,
+            members=self.store.members(),
+            stopped=self.store.stopped,
+            stop_reason=self.store.stop_reason,
+        )
+
+    def _on_worker(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            worker = str(sample.key_expr).rsplit("/", 1)[-1]
+            with self.lock:
+                n = self.store.release_worker(worker)
+            if n:
+                log.warning("worker %s is gone: %d job(s) back in the queue", worker, n)
+
+    # -- housekeeping ----------------------------------------------------------------
+    def _check_stop(self) -> None:
+        was = self.store.stopped
+        reason = self.store.check_stop(time.time())
+        if reason and not was:
+            log.info("stopping: %s", reason)
+            self.session.put(self.keys.control, encode(Control(run=self.run, action="stop", reason=reason)))
+
+    def tick(self) -> Stats:
+        with self.lock:
+            self.store.expire_leases(time.time())
+            self._check_stop()
+            queued, leased = self.store.counts()
+            now = time.monotonic()
+            t0, n0 = self._last_stats
+            rate = (self.store.evaluated - n0) / max(now - t0, 1e-9)
+            self._last_stats = (now, self.store.evaluated)
+            members = self.store.members()
+            stats = Stats(
+                run=self.run,
+                elapsed_s=self.store.elapsed(),
+                evaluations=self.store.evaluated,
+                queued=queued,
+                in_flight=leased,
+                evals_per_s=rate,
+                population=len(members),
+                feasible=sum(m.feasible for m in members),
+                best=self.store.best(),
+                stopped=self.store.stopped,
+                stop_reason=self.store.stop_reason,
+            )
+            if self.store.stopped:
+                self.session.put(
+                    self.keys.control,
+                    encode(Control(run=self.run, action="stop", reason=self.store.stop_reason)),
+                )
+        self.session.put(self.keys.stats, encode(stats))
+        return stats
+
+
+def run_store(opts: BusOptions, run: str, db: Path, config: RunConfig | None, linger_s: float = 3.0) -> int:
+    """Serve until the run stops (then linger a little so every process hears it)."""
+    store = SqliteStore.create_or_open(db, config)
+    if store.config.run != run:
+        log.error("%s holds run %r, not %r", db, store.config.run, run)
+        return 2
+    with open_session(opts) as session:
+        svc = StoreService(session, store, run)
+        svc.serve()
+        log.info("store serving run %s from %s (%d evaluated)", run, db, store.evaluated)
+        stopped_at = None
+        while True:
+            stats = svc.tick()
+            if stats.stopped:
+                stopped_at = stopped_at or time.monotonic()
+                if time.monotonic() - stopped_at >= linger_s:
+                    break
+            time.sleep(0.25)
+    store.close()
+    return 0

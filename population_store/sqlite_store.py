@@ -1,0 +1,167 @@
+"""The persistent backend: the MemoryStore's state, written through to SQLite (WAL).
+
+Each command commits before it returns, so whatever the service acknowledged is on
+disk; ``SqliteStore.open(path)`` on an existing database resumes the run.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from pathlib import Path
+
+from population_store.protocol import Member, RunConfig
+from population_store.store import AgentStats, JobState, MemoryStore
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (k TEXT PRIMARY KEY, v TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS jobs (
+  job_id INTEGER PRIMARY KEY, key TEXT NOT NULL, params TEXT NOT NULL, agent TEXT NOT NULL,
+  status TEXT NOT NULL, worker TEXT, lease_until REAL NOT NULL, attempt INTEGER NOT NULL,
+  waiters TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS archive (key TEXT PRIMARY KEY, member TEXT NOT NULL, evaluation TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS population (key TEXT PRIMARY KEY);
+CREATE TABLE IF NOT EXISTS agents (agent TEXT PRIMARY KEY, kind TEXT NOT NULL, asked INTEGER NOT NULL,
+  improvements INTEGER NOT NULL);
+CREATE TABLE IF NOT EXISTS history (i INTEGER PRIMARY KEY AUTOINCREMENT, entry TEXT NOT NULL);
+"""
+
+
+class SqliteStore(MemoryStore):
+    def __init__(self, path: str | Path, config: RunConfig, now: float | None = None) -> None:
+        super().__init__(config, now)
+        self.path = str(path)
+        self.db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self.db.execute("PRAGMA journal_mode=WAL")
+        self.db.execute("PRAGMA synchronous=NORMAL")  # durable against a process crash in WAL mode
+        self.db.executescript(SCHEMA)
+        self.db.execute("BEGIN")
+        self._save_config()
+        self._save_meta()
+        self._commit()
+
+    @classmethod
+    def create_or_open(cls, path: str | Path, config: RunConfig | None) -> SqliteStore:
+        """Open an existing run (its recorded config wins), or create one with ``config``."""
+        if Path(path).exists() and Path(path).stat().st_size > 0:
+            existing = cls.read_config(path)
+            if existing is not None:
+                return cls._load(path, existing)
+        if config is None:
+            raise FileNotFoundError(f"{path}: no run recorded here, and no settings to create one")
+        return cls(path, config)
+
+    @staticmethod
+    def read_config(path: str | Path) -> RunConfig | None:
+        db = sqlite3.connect(str(path))
+        try:
+            row = db.execute("SELECT v FROM meta WHERE k = 'config'").fetchone()
+        except sqlite3.DatabaseError:
+            return None
+        finally:
+            db.close()
+        return RunConfig.model_validate_json(row[0]) if row else None
+
+    @classmethod
+    def _load(cls, path: str | Path, config: RunConfig) -> SqliteStore:
+        self = cls.__new__(cls)
+        MemoryStore.__init__(self, config)
+        self.path = str(path)
+        self.db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self.db.execute("PRAGMA journal_mode=WAL")
+        self.db.execute("PRAGMA synchronous=NORMAL")
+        meta = {k: json.loads(v) for k, v in self.db.execute("SELECT k, v FROM meta")}
+        state = meta["state"]
+        self.started_at = state["started_at"]
+        self.best_key = state["best_key"]
+        self.last_improvement_eval = state["last_improvement_eval"]
+        self.seq = state["seq"]
+        self.next_job_id = state["next_job_id"]
+        self.stop_reason = state["stop_reason"]
+        for row in self.db.execute(
+            "SELECT job_id, key, params, agent, status, worker, lease_until, attempt, waiters FROM jobs "
+            "ORDER BY job_id"
+        ):
+            job = JobState(
+                row[0],
+                row[1],
+                json.loads(row[2]),
+                row[3],
+                row[4],
+                row[5],
+                row[6],
+                row[7],
+                set(json.loads(row[8])),
+            )
+            self.jobs[job.job_id] = job
+            if job.status != "done":
+                self.job_of_key[job.key] = job.job_id
+        for key, member, evaluation in self.db.execute("SELECT key, member, evaluation FROM archive"):
+            self.archive[key] = Member.model_validate_json(member)
+            self.evaluations[key] = json.loads(evaluation)
+        self.population = {k for (k,) in self.db.execute("SELECT key FROM population")}
+        for agent, kind, asked, imp in self.db.execute("SELECT agent, kind, asked, improvements FROM agents"):
+            self.agents[agent] = AgentStats(kind, asked, imp)
+        self.history = [json.loads(e) for (e,) in self.db.execute("SELECT entry FROM history ORDER BY i")]
+        self.db.execute("BEGIN")
+        return self
+
+    def close(self) -> None:
+        try:
+            self.db.execute("ROLLBACK") if self.db.in_transaction else None
+        finally:
+            self.db.close()
+
+    # -- persistence hooks ---------------------------------------------------------------
+    def _save_config(self) -> None:
+        self.db.execute("INSERT OR REPLACE INTO meta VALUES ('config', ?)", (self.config.model_dump_json(),))
+
+    def _save_meta(self) -> None:
+        state = {
+            "started_at": self.started_at,
+            "best_key": self.best_key,
+            "last_improvement_eval": self.last_improvement_eval,
+            "seq": self.seq,
+            "next_job_id": self.next_job_id,
+            "stop_reason": self.stop_reason,
+        }
+        self.db.execute("INSERT OR REPLACE INTO meta VALUES ('state', ?)", (json.dumps(state),))
+
+    def _save_job(self, job: JobState) -> None:
+        self.db.execute(
+            "INSERT OR REPLACE INTO jobs VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (
+                job.job_id,
+                job.key,
+                json.dumps(job.params),
+                job.agent,
+                job.status,
+                job.worker,
+                job.lease_until,
+                job.attempt,
+                json.dumps(sorted(job.waiters)),
+            ),
+        )
+
+    def _save_result(self, member: Member, evaluation: dict) -> None:
+        self.db.execute(
+            "INSERT OR REPLACE INTO archive VALUES (?, ?, ?)",
+            (member.key, member.model_dump_json(), json.dumps(evaluation)),
+        )
+
+    def _save_population(self, added: list[str], removed: list[str]) -> None:
+        self.db.executemany("INSERT OR IGNORE INTO population VALUES (?)", [(k,) for k in added])
+        self.db.executemany("DELETE FROM population WHERE key = ?", [(k,) for k in removed])
+
+    def _save_agent(self, agent: str) -> None:
+        a = self.agents[agent]
+        self.db.execute(
+            "INSERT OR REPLACE INTO agents VALUES (?, ?, ?, ?)", (agent, a.kind, a.asked, a.improvements)
+        )
+
+    def _save_history(self, entry: dict) -> None:
+        self.db.execute("INSERT INTO history (entry) VALUES (?)", (json.dumps(entry),))
+
+    def _commit(self) -> None:
+        self.db.execute("COMMIT")
+        self.db.execute("BEGIN")

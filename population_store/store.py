@@ -1,0 +1,250 @@
+"""The population store: the run's shared state, with its rules.
+
+Rules (both backends keep them):
+- Every canonical plan is evaluated at most once per run: a candidate already in the
+  archive is answered from it; one already queued or leased gets the same job.
+- A leased job goes back to the queue when its lease runs out or its worker is gone;
+  a late result for a job that is not done yet is still accepted (idempotent), and
+  only the first result of a key is recorded: later ones are acknowledged as duplicates.
+- Every evaluated plan enters the archive and, as a candidate, the population. The
+  store never removes a member by itself: only ``remove`` (the destroyer's) does.
+- The persistent backend commits before a method returns, so an acknowledged
+  result survives a crash; reopened on the same database, it resumes the run.
+- Convergence: a round is ``population_size`` completed evaluations; the run stops
+  after ``rounds`` rounds in which the best feasible objective did not improve by more
+  than 0.01 min, or at the evaluation or wall-time limit.
+Not thread-safe: the service serialises calls with a lock.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+from population_store.protocol import Job, Member, RunConfig, SubmitItem
+from population_store.ranking import improves, member_from_evaluation, sort_members
+
+
+@dataclass
+class JobState:
+    job_id: int
+    key: str
+    params: list[float]
+    agent: str
+    status: str = "queued"  # queued | leased | done
+    worker: str | None = None
+    lease_until: float = 0.0
+    attempt: int = 0
+    waiters: set[str] = field(default_factory=set)
+
+
+@dataclass
+class AgentStats:
+    kind: str
+    asked: int = 0
+    improvements: int = 0
+
+
+@dataclass
+class Completion:
+    accepted: bool
+    duplicate: bool
+    member: Member | None = None
+    waiters: tuple[str, ...] = ()
+    new_best: bool = False
+
+
+class MemoryStore:
+    """The store's logic with its state in memory; the base of the SQLite backend."""
+
+    def __init__(self, config: RunConfig, now: float | None = None) -> None:
+        self.config = config
+        self.started_at = time.time() if now is None else now
+        self.jobs: dict[int, JobState] = {}
+        self.job_of_key: dict[str, int] = {}
+        self.archive: dict[str, Member] = {}
+        self.evaluations: dict[str, dict] = {}
+        self.population: set[str] = set()
+        self.agents: dict[str, AgentStats] = {}
+        self.history: list[dict] = []
+        self.best_key: str | None = None
+        self.last_improvement_eval = 0
+        self.seq = 0
+        self.next_job_id = 1
+        self.stop_reason: str | None = None
+
+    # -- persistence hooks (no-ops in memory) --------------------------------------------
+    def _save_job(self, job: JobState) -> None: ...
+    def _save_result(self, member: Member, evaluation: dict) -> None: ...
+    def _save_population(self, added: list[str], removed: list[str]) -> None: ...
+    def _save_agent(self, agent: str) -> None: ...
+    def _save_meta(self) -> None: ...
+    def _save_history(self, entry: dict) -> None: ...
+    def _commit(self) -> None: ...
+
+    # -- queries ---------------------------------------------------------------------
+    @property
+    def evaluated(self) -> int:
+        return len(self.archive)
+
+    @property
+    def stopped(self) -> bool:
+        return self.stop_reason is not None
+
+    def best(self) -> Member | None:
+        return self.archive.get(self.best_key) if self.best_key else None
+
+    def members(self) -> list[Member]:
+        """The population, sorted best first."""
+        return sort_members([self.archive[k] for k in self.population])
+
+    def counts(self) -> tuple[int, int]:
+        queued = sum(1 for j in self.jobs.values() if j.status == "queued")
+        leased = sum(1 for j in self.jobs.values() if j.status == "leased")
+        return queued, leased
+
+    def elapsed(self, now: float | None = None) -> float:
+        return (time.time() if now is None else now) - self.started_at
+
+    # -- commands --------------------------------------------------------------------
+    def submit(self, agent: str, kind: str, plans: list[tuple[str, list[float]]]) -> list[SubmitItem]:
+        """Queue canonical plans (key, params); answer known ones from the archive."""
+        stats = self.agents.setdefault(agent, AgentStats(kind))
+        out = []
+        for key, params in plans:
+            stats.asked += 1
+            if key in self.archive:
+                out.append(SubmitItem(key=key, member=self.archive[key]))
+                continue
+            job_id = self.job_of_key.get(key)
+            if job_id is None:
+                job = JobState(self.next_job_id, key, list(params), agent)
+                self.next_job_id += 1
+                self.jobs[job.job_id] = job
+                self.job_of_key[key] = job.job_id
+            else:
+                job = self.jobs[job_id]
+            job.waiters.add(agent)
+            self._save_job(job)
+            out.append(SubmitItem(key=key))
+        self._save_agent(agent)
+        self._save_meta()
+        self._commit()
+        return out
+
+    def lease(self, worker: str, now: float) -> Job | None:
+        """The oldest queued job, leased to ``worker`` for the run's lease time."""
+        if self.stopped:
+            return None
+        self.expire_leases(now)
+        for job in self.jobs.values():  # insertion order = submission order
+            if job.status == "queued":
+                job.status, job.worker = "leased", worker
+                job.lease_until = now + self.config.lease_s
+                job.attempt += 1
+                self._save_job(job)
+                self._commit()
+                return Job(job_id=job.job_id, key=job.key, params=job.params, attempt=job.attempt)
+        return None
+
+    def expire_leases(self, now: float) -> int:
+        n = 0
+        for job in self.jobs.values():
+            if job.status == "leased" and job.lease_until < now:
+                self._requeue(job)
+                n += 1
+        if n:
+            self._commit()
+        return n
+
+    def release_worker(self, worker: str) -> int:
+        """Requeue every job leased to a worker that is gone."""
+        n = 0
+        for job in self.jobs.values():
+            if job.status == "leased" and job.worker == worker:
+                self._requeue(job)
+                n += 1
+        if n:
+            self._commit()
+        return n
+
+    def _requeue(self, job: JobState) -> None:
+        job.status, job.worker, job.lease_until = "queued", None, 0.0
+        self._save_job(job)
+
+    def complete(self, job_id: int, key: str, evaluation: dict, now: float) -> Completion:
+        """Record a job's result once; a repeat or a stray is acknowledged and ignored."""
+        job = self.jobs.get(job_id)
+        if job is None or job.key != key or evaluation.get("key") != key:
+            return Completion(accepted=False, duplicate=False)
+        if job.status == "done" or key in self.archive:
+            return Completion(accepted=True, duplicate=True)
+        member = member_from_evaluation(evaluation, job.agent, self.elapsed(now), self.evaluated + 1)
+        job.status, job.worker = "done", None
+        self.archive[key] = member
+        self.evaluations[key] = evaluation
+        self.population.add(key)
+        self.job_of_key.pop(key, None)
+        new_best = improves(member, self.best())
+        if new_best:
+            self.best_key = key
+            self.last_improvement_eval = self.evaluated
+            self.agents.setdefault(job.agent, AgentStats("unknown")).improvements += 1
+            entry = {
+                "t_s": member.created_s,
+                "evaluations": self.evaluated,
+                "objective_min": member.objective_min,
+                "agent": job.agent,
+                "key": key,
+            }
+            self.history.append(entry)
+            self._save_history(entry)
+            self._save_agent(job.agent)
+        elif self.best_key is None or (not self.best().feasible and self._infeasible_better(member)):
+            self.best_key = key
+        self.seq += 1
+        self._save_job(job)
+        self._save_result(member, evaluation)
+        self._save_population([key], [])
+        self._save_meta()
+        self._commit()
+        return Completion(True, False, member, tuple(sorted(job.waiters)), new_best)
+
+    def _infeasible_better(self, member: Member) -> bool:
+        return sort_members([member, self.best()])[0] is member
+
+    def remove(self, keys: list[str]) -> list[str]:
+        gone = [k for k in keys if k in self.population]
+        if not gone:
+            return []
+        self.population.difference_update(gone)
+        self.seq += 1
+        self._save_population([], gone)
+        self._save_meta()
+        self._commit()
+        return gone
+
+    def check_stop(self, now: float) -> str | None:
+        """Stop the run at convergence or a limit; returns the reason once stopped."""
+        if self.stop_reason is None:
+            c = self.config
+            best = self.best()
+            if c.max_evals is not None and self.evaluated >= c.max_evals:
+                self.stop(f"max_evals: {self.evaluated} evaluations")
+            elif c.max_minutes is not None and self.elapsed(now) >= c.max_minutes * 60:
+                self.stop(f"max_minutes: {c.max_minutes:g} min")
+            elif (
+                best is not None
+                and best.feasible
+                and self.evaluated - self.last_improvement_eval >= c.rounds * c.population_size
+            ):
+                self.stop(
+                    f"converged: no improvement in {c.rounds} rounds of {c.population_size} evaluations"
+                )
+        return self.stop_reason
+
+    def stop(self, reason: str) -> None:
+        if self.stop_reason is None:
+            self.stop_reason = reason
+            self._save_meta()
+            self._commit()
