@@ -1,0 +1,143 @@
+"""The agents' search logic, without a bus: bounds, the integer depot, canonical output, rules."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from agents.search import AGENTS, ParamSpace, to_remove
+from agents.search.constructor import Constructor
+from agents.search.ga import GAImprover
+from agents.search.nelder_mead import NelderMeadImprover
+from inner_solver import canonical_plan
+from population_store.protocol import Member
+from population_store.ranking import sort_members
+from scenarios import load_scenario
+
+
+def member(key: str, params: list[float], obj: float, feasible: bool = True, dropped: int = 0) -> Member:
+    return Member(
+        key=key,
+        params=params,
+        feasible=feasible,
+        objective_min=obj,
+        total_time_min=100.0,
+        dropped=dropped,
+        ugv_over_mj=0.0,
+        agent="t",
+        created_s=0.0,
+        eval_index=0,
+    )
+
+
+@dataclass
+class FakeContext:
+    """The Context protocol over a plain function: what the bus wrapper provides, minus the bus."""
+
+    space: ParamSpace
+    objective: object  # callable(params) -> (objective, feasible)
+    capacity: int = 5
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+    members: dict = field(default_factory=dict)
+    asked: list = field(default_factory=list)
+
+    def population(self) -> list[Member]:
+        return sort_members(list(self.members.values()))
+
+    def evaluate(self, candidates: list[list[float]]) -> list[Member | None]:
+        out = []
+        for c in candidates:
+            self.asked.append(c)
+            key = ",".join(f"{v:.4f}" for v in c)
+            obj, feas = self.objective(c)
+            m = self.members.setdefault(key, member(key, c, obj, feas))
+            out.append(m)
+        return out
+
+    def remove(self, keys: list[str], reason: str) -> int:
+        return sum(self.members.pop(k, None) is not None for k in keys)
+
+    def wait_for_change(self, timeout_s: float) -> None:
+        pass
+
+
+@pytest.fixture(scope="module")
+def space() -> ParamSpace:
+    return ParamSpace.of(load_scenario("scenario1"))
+
+
+def in_bounds(space: ParamSpace, x: list[float]) -> bool:
+    return bool(np.all(np.array(x) >= space.low - 1e-12) and np.all(np.array(x) <= space.high + 1e-12))
+
+
+def test_registry_has_the_four_agents() -> None:
+    assert set(AGENTS) == {"constructor", "ga", "nm", "destroyer"}
+    assert {AGENTS[k](0).kind for k in AGENTS} == set(AGENTS)
+
+
+def test_constructor_fills_to_n_feasible_within_bounds(space: ParamSpace) -> None:
+    ctx = FakeContext(space, lambda x: (sum(x), x[6] != 3), capacity=6)
+    c = Constructor(seed=1)
+    for _ in range(10):
+        c.step(ctx)
+    assert sum(m.feasible for m in ctx.population()) >= 6
+    assert c.proposals(ctx) == []  # full: it waits
+    s = load_scenario("scenario1")
+    for x in ctx.asked:
+        assert in_bounds(space, x) and x[6] in (1.0, 2.0, 3.0)
+        canonical_plan(s, x)  # every proposal is a valid plan
+    assert {x[6] for x in ctx.asked} == {1.0, 2.0, 3.0}  # Latin hypercube spreads the depots
+
+
+def test_ga_children_in_bounds_with_integer_depot(space: ParamSpace) -> None:
+    ctx = FakeContext(space, lambda x: (sum(x), True))
+    pop = [member(f"m{i}", space.from_unit(np.random.default_rng(i).random(7)), float(i)) for i in range(6)]
+    ctx.members = {m.key: m for m in pop}
+    kids = GAImprover().children(ctx.population(), ctx, n=200)
+    s = load_scenario("scenario1")
+    for x in kids:
+        assert in_bounds(space, x) and x[6] in (1.0, 2.0, 3.0)
+        canonical_plan(s, x)
+    parents_depots = {m.params[6] for m in pop}
+    assert {x[6] for x in kids} >= parents_depots
+
+
+def test_nelder_mead_improves_from_the_best_and_holds_the_depot(space: ParamSpace) -> None:
+    target = (space.low + space.high) / 2
+
+    def bowl(x: list[float]) -> tuple[float, bool]:
+        return float(np.sum(((np.array(x[:6]) - target[:6]) / space.span[:6]) ** 2)) * 100, True
+
+    start = list(space.low + 0.1 * space.span)
+    start[6] = 2.0
+    ctx = FakeContext(space, bowl)
+    ctx.members = {"s": member("s", start, bowl(start)[0])}
+    before = ctx.population()[0].objective_min
+    NelderMeadImprover().step(ctx)
+    after = ctx.population()[0].objective_min
+    assert after < 0.5 * before
+    assert all(x[6] == 2.0 and in_bounds(space, x) for x in ctx.asked)
+    assert len(ctx.asked) <= 45
+
+
+def test_destroyer_rules() -> None:
+    p = [1.0, 2.0, 3.0, 4.0, 10.0, 20.0, 1.0]
+    near = [1.005, 2.0, 3.0, 4.005, 10.0, 20.0, 1.0]
+    other_wait = [1.0, 2.0, 3.0, 4.0, 11.0, 20.0, 1.0]
+    pop = sort_members(
+        [
+            member("a", p, 5.0),
+            member("a2", near, 5.005),  # same objective, stops within 10 m, same waits: duplicate
+            member("b", other_wait, 5.0),  # different wait: kept
+            member("c", [9.0] * 6 + [2.0], 7.0),
+            member("bad", [9.0] * 6 + [3.0], 1.0, feasible=False, dropped=2),
+        ]
+    )
+    drop, why = to_remove(pop, capacity=2)
+    assert set(drop) == {"bad", "a2", "c"}
+    assert "1 infeasible" in why and "1 duplicate" in why and "beyond capacity 2" in why
+    # With too few feasible members, infeasible ones stay so the GA has parents.
+    few = sort_members([member("a", p, 5.0), member("bad", [*p[:6], 3.0], 1.0, feasible=False, dropped=1)])
+    assert to_remove(few, capacity=5)[0] == []

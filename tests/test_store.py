@@ -1,0 +1,147 @@
+"""One suite, run against both store backends: dedupe, leases, once-only results, convergence."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from population_store.protocol import RunConfig
+from population_store.sqlite_store import SqliteStore
+from population_store.store import MemoryStore
+
+
+def _config(**kw) -> RunConfig:
+    return RunConfig(run="r1", scenario={"name": "x"}, population_size=kw.pop("n", 3), **kw)
+
+
+def _ev(key: str, obj: float, feasible: bool = True, dropped: int = 0) -> dict:
+    return {
+        "key": key,
+        "params": [0.0] * 7,
+        "feasible": feasible,
+        "objective_min": obj,
+        "total_time_min": 100.0,
+        "dropped": ["t"] * dropped,
+        "ugv_energy_over_mj": 0.0,
+    }
+
+
+@pytest.fixture(params=["memory", "sqlite"])
+def make(request, tmp_path: Path):
+    def factory(**kw) -> MemoryStore:
+        cfg = _config(**kw)
+        return (
+            MemoryStore(cfg, now=0.0)
+            if request.param == "memory"
+            else SqliteStore(tmp_path / "s.db", cfg, now=0.0)
+        )
+
+    return factory
+
+
+def test_submit_dedupes_queued_and_archived(make) -> None:
+    s = make()
+    s.submit("a", "ga", [("k1", [1.0]), ("k1", [1.0])])
+    s.submit("b", "nm", [("k1", [1.0])])
+    assert len(s.jobs) == 1 and s.jobs[1].waiters == {"a", "b"}
+    job = s.lease("w1", now=1.0)
+    s.complete(job.job_id, "k1", _ev("k1", 5.0), now=2.0)
+    (item,) = s.submit("c", "ga", [("k1", [1.0])])
+    assert item.member is not None and item.member.objective_min == 5.0
+    assert len(s.jobs) == 1 and s.agents["c"].asked == 1
+
+
+def test_leases_are_exclusive_and_expire(make) -> None:
+    s = make(lease_s=10.0)
+    s.submit("a", "ga", [("k1", [1.0]), ("k2", [2.0])])
+    j1 = s.lease("w1", now=0.0)
+    j2 = s.lease("w2", now=0.0)
+    assert {j1.key, j2.key} == {"k1", "k2"} and s.lease("w3", now=1.0) is None
+    again = s.lease("w3", now=11.0)  # both leases ran out
+    assert again is not None and again.key == "k1" and again.attempt == 2
+
+
+def test_released_worker_jobs_return_and_late_result_counts_once(make) -> None:
+    s = make()
+    s.submit("a", "ga", [("k1", [1.0])])
+    j = s.lease("w1", now=0.0)
+    assert s.release_worker("w1") == 1
+    j2 = s.lease("w2", now=1.0)
+    assert j2.job_id == j.job_id
+    first = s.complete(j.job_id, "k1", _ev("k1", 3.0), now=2.0)  # the presumed-dead worker's late result
+    second = s.complete(j2.job_id, "k1", _ev("k1", 4.0), now=3.0)
+    assert first.accepted and not first.duplicate and second.duplicate
+    assert s.evaluated == 1 and s.archive["k1"].objective_min == 3.0
+
+
+def test_stray_results_are_refused(make) -> None:
+    s = make()
+    s.submit("a", "ga", [("k1", [1.0])])
+    j = s.lease("w1", now=0.0)
+    assert not s.complete(999, "k1", _ev("k1", 1.0), now=1.0).accepted
+    assert not s.complete(j.job_id, "k2", _ev("k2", 1.0), now=1.0).accepted
+    assert not s.complete(j.job_id, "k1", _ev("other", 1.0), now=1.0).accepted
+    assert s.evaluated == 0
+
+
+def _evaluate(s: MemoryStore, key: str, obj: float, feasible: bool = True, t: float = 1.0) -> None:
+    s.submit("ga-1", "ga", [(key, [0.0] * 7)])
+    j = s.lease("w", now=t)
+    s.complete(j.job_id, key, _ev(key, obj, feasible, dropped=0 if feasible else 2), now=t)
+
+
+def test_population_sorted_best_tracked_and_remove(make) -> None:
+    s = make()
+    for k, obj, feas in [("a", 10.0, True), ("b", 1.0, False), ("c", 3.0, True), ("d", 3.004, True)]:
+        _evaluate(s, k, obj, feas)
+    assert [m.key for m in s.members()] == ["c", "d", "a", "b"]
+    assert s.best().key == "c" and [h["key"] for h in s.history] == ["a", "c"]
+    assert s.agents["ga-1"].improvements == 2
+    assert s.remove(["b", "zz"]) == ["b"]
+    assert [m.key for m in s.members()] == ["c", "d", "a"] and "b" in s.archive
+
+
+def test_convergence_after_rounds_without_improvement(make) -> None:
+    s = make(n=2, rounds=2)
+    _evaluate(s, "a", 5.0)
+    for i in range(3):
+        _evaluate(s, f"x{i}", 6.0 + i)
+        assert s.check_stop(now=1.0) is None
+    _evaluate(s, "x9", 9.0)
+    assert s.check_stop(now=1.0).startswith("converged")
+    assert s.lease("w", now=2.0) is None
+
+
+def test_limits(make) -> None:
+    s = make(max_evals=2, max_minutes=1.0)
+    _evaluate(s, "a", 5.0)
+    assert s.check_stop(now=30.0) is None
+    assert s.check_stop(now=61.0).startswith("max_minutes")
+    t = make(max_evals=2)
+    _evaluate(t, "a", 5.0)
+    _evaluate(t, "b", 4.0)
+    assert t.check_stop(now=1.0).startswith("max_evals")
+
+
+def test_sqlite_resumes_the_run(tmp_path: Path) -> None:
+    db = tmp_path / "run.db"
+    s = SqliteStore(db, _config(), now=0.0)
+    _evaluate(s, "a", 5.0)
+    _evaluate(s, "b", 2.0)
+    s.submit("nm-1", "nm", [("c", [1.0] * 7), ("d", [2.0] * 7)])
+    leased = s.lease("w9", now=3.0)
+    s.remove(["a"])
+    before = (s.members(), dict(s.archive), s.history, s.seq, s.next_job_id, s.best_key)
+    s.close()  # as if killed: every command already committed
+    r = SqliteStore.create_or_open(db, None)
+    assert (r.members(), dict(r.archive), r.history, r.seq, r.next_job_id, r.best_key) == before
+    assert r.jobs[leased.job_id].status == "leased" and r.jobs[leased.job_id].worker == "w9"
+    assert r.release_worker("w9") == 1
+    assert r.lease("w1", now=4.0).key == leased.key
+    assert r.agents["nm-1"].asked == 2 and r.evaluations["b"]["objective_min"] == 2.0
+
+
+def test_sqlite_open_without_a_run_is_an_error(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="no run recorded"):
+        SqliteStore.create_or_open(tmp_path / "none.db", None)

@@ -1,0 +1,160 @@
+"""Integration: the real router, store, agents and workers as processes on loopback."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from population_store.bus import BusOptions, Keys, open_session, request
+from population_store.protocol import (
+    Member,
+    PopulationRequest,
+    PopulationSnapshot,
+    PopulationUpdate,
+    Stats,
+    decode,
+)
+from population_store.ranking import member_rank
+from tests.helpers import ATEAMS, free_port, wait_for
+
+
+def _leftovers(run: str) -> list[str]:
+    ps = subprocess.run(["pgrep", "-af", f"--run {run}"], capture_output=True, text=True)
+    return [line for line in ps.stdout.splitlines() if "pgrep" not in line]
+
+
+@pytest.fixture(scope="session")
+def solver_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess, str]:
+    """One real run on scenario 3 with the real inner solver, a small budget and a short search."""
+    out = tmp_path_factory.mktemp("run")
+    run = "itest-solver"
+    proc = subprocess.run(
+        [
+            *ATEAMS,
+            "run",
+            "--scenario",
+            "scenario3",
+            "--workers",
+            "2",
+            "--max-evals",
+            "24",
+            "--budget",
+            "5",
+            "--population-size",
+            "8",
+            "--seed",
+            "3",
+            "--run",
+            run,
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    return out, proc, run
+
+
+def test_run_finishes_with_a_feasible_sorted_result(solver_run) -> None:
+    out, proc, run = solver_run
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert f"--run {run}" in proc.stdout and "stopped: max_evals" in proc.stdout
+    result = json.loads((out / "result.json").read_text())
+    assert result["stop_reason"].startswith("max_evals") and result["evaluations"] >= 24
+    assert result["best"]["feasible"] and result["best"]["scenario"] == "scenario3"
+    pop = [Member.model_validate(m) for m in result["population"]]
+    assert pop and [member_rank(m) for m in pop] == sorted(member_rank(m) for m in pop)
+    assert {a["kind"] for a in result["agents"].values()} >= {"constructor", "ga", "nm"}
+    assert sum(a["evaluations_asked"] for a in result["agents"].values()) >= result["evaluations"]
+    assert result["history"] and result["history"][-1]["objective_min"] == result["best"]["objective_min"]
+    assert result["scenario"]["name"] == "scenario3"
+
+
+def test_every_archived_plan_was_evaluated_exactly_once(solver_run) -> None:
+    out, _, _ = solver_run
+    db = sqlite3.connect(out / "store.sqlite")
+    keys = [k for (k,) in db.execute("SELECT key FROM archive")]
+    done = db.execute("SELECT key, attempt FROM jobs WHERE status = 'done'").fetchall()
+    assert len(keys) == len(set(keys)) == len(done)
+    assert sorted(k for k, _ in done) == sorted(keys)
+    assert all(attempt == 1 for _, attempt in done)  # no fault here: each job ran once
+
+
+def test_no_process_is_left_behind(solver_run) -> None:
+    _, _, run = solver_run
+    assert _leftovers(run) == []
+
+
+def test_attach_an_improver_and_join_late(tmp_path: Path) -> None:
+    """A late joiner gets the snapshot by query and then follows updates; an extra NM agent
+    attached mid-run is seen online and is credited with evaluations."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    run = "itest-attach"
+    keys = Keys(run)
+    team = subprocess.Popen(
+        [
+            *ATEAMS,
+            "run",
+            "--evaluator",
+            "sleep:0.05",
+            "--workers",
+            "2",
+            "--max-evals",
+            "250",
+            "--rounds",
+            "1000",
+            "--population-size",
+            "10",
+            "--listen",
+            endpoint,
+            "--run",
+            run,
+            "--out",
+            str(tmp_path),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    extra = None
+    try:
+        with open_session(BusOptions(connect=(endpoint,)), deadline_s=30) as s:
+            stats: list[Stats] = []
+            updates: list[PopulationUpdate] = []
+            _a = s.declare_subscriber(
+                keys.stats, lambda smp: stats.append(decode(smp.payload.to_bytes(), Stats))
+            )
+            _b = s.declare_subscriber(
+                keys.population, lambda smp: updates.append(decode(smp.payload.to_bytes(), PopulationUpdate))
+            )
+            wait_for(lambda: stats and stats[-1].evaluations >= 10, 60, "10 evaluations")
+            snap = request(s, keys.population, PopulationRequest(run=run), PopulationSnapshot)
+            assert snap.members and snap.seq > 0
+            wait_for(lambda: any(u.seq > snap.seq for u in updates), 30, "an update after the snapshot")
+            extra = subprocess.Popen(
+                [*ATEAMS, "agent", "nm", "--connect", endpoint, "--run", run],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+
+            def nm_online() -> int:
+                return len(list(s.liveliness().get(f"{keys.root}/alive/nm/*", timeout=2.0)))
+
+            wait_for(lambda: nm_online() == 2, 30, "two NM agents online")
+        team.wait(180)
+        extra.wait(30)
+    finally:
+        for p in (team, extra):
+            if p is not None and p.poll() is None:
+                p.kill()
+    assert team.returncode == 0, team.stdout.read()[-2000:]
+    result = json.loads((tmp_path / "result.json").read_text())
+    nm = [a for a in result["agents"].values() if a["kind"] == "nm"]
+    assert len(nm) == 2 and all(a["evaluations_asked"] > 0 for a in nm)
+    assert extra.returncode == 0 and _leftovers(run) == []
