@@ -71,15 +71,18 @@ def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: 
         config = request_retry(session, keys.config, ConfigRequest(run=run), RunConfig)
         evaluate = make_evaluator(evaluator, config.scenario)
         stop = threading.Event()
+        work = threading.Event()  # set when the store announces new jobs, or the run stops
 
         def on_control(sample: zenoh.Sample) -> None:
             try:
                 decode(sample.payload.to_bytes(), Control, run=run)
                 stop.set()
+                work.set()
             except ProtocolError as exc:
                 log.warning("dropped a control sample: %s", exc)
 
         _sub = session.declare_subscriber(keys.control, on_control)
+        _queued = session.declare_subscriber(keys.queued, lambda _s: work.set())
         idle, done = 0.02, 0
         log.info("worker %s serving run %s (%s)", worker_id, run, evaluator)
         while not stop.is_set():
@@ -89,8 +92,10 @@ def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: 
             if lease.stopped:
                 break
             if lease.job is None:
-                stop.wait(idle)
-                idle = min(0.5, idle * 1.5)
+                # Wait for the store's announcement; poll now and then in case one was lost.
+                work.wait(idle)
+                work.clear()
+                idle = min(1.0, idle * 2)
                 continue
             idle = 0.02
             job = lease.job

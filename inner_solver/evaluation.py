@@ -86,9 +86,18 @@ class Evaluation(_Model):
     solver: SolverReport
 
 
+def rank_tuple(
+    feasible: bool, objective_min: float, total_time_min: float, dropped: int, over_mj: float
+) -> tuple:
+    """The ranking rule: feasible plans first, by objective (0.01 min) then shorter T_UGV;
+    then infeasible ones by dropped targets, UGV energy over capacity, objective."""
+    if feasible:
+        return (0, round(objective_min, 2), round(total_time_min, 2), 0.0)
+    return (1, dropped, round(over_mj, 6), round(objective_min, 2))
+
+
 def rank_key(ev: Evaluation) -> tuple:
-    """Sort key: feasible plans first, by objective (0.01 min) then shorter T_UGV; then
-    infeasible ones by dropped targets, UGV energy over capacity, objective."""
-    if ev.feasible:
-        return (0, round(ev.objective_min, 2), round(ev.total_time_min, 2))
-    return (1, len(ev.dropped), round(ev.ugv_energy_over_mj, 6), round(ev.objective_min, 2))
+    """Sort key of an evaluation (see rank_tuple)."""
+    return rank_tuple(
+        ev.feasible, ev.objective_min, ev.total_time_min, len(ev.dropped), ev.ugv_energy_over_mj
+    )

@@ -2,17 +2,18 @@
 
 from __future__ import annotations
 
+from inner_solver.evaluation import rank_tuple
 from population_store.protocol import Member
 
 IMPROVEMENT_MIN = 0.01
 
 
 def member_rank(m: Member) -> tuple:
-    """Feasible first by objective (0.01 min) then shorter T_UGV; infeasible by dropped targets,
-    UGV energy over capacity, objective. The evaluation order breaks remaining ties."""
-    if m.feasible:
-        return (0, round(m.objective_min, 2), round(m.total_time_min, 2), 0.0, m.eval_index)
-    return (1, m.dropped, round(m.ugv_over_mj, 6), round(m.objective_min, 2), m.eval_index)
+    """The model's ranking rule (inner_solver.rank_tuple); the evaluation order breaks ties."""
+    return (
+        *rank_tuple(m.feasible, m.objective_min, m.total_time_min, m.dropped, m.ugv_over_mj),
+        m.eval_index,
+    )
 
 
 def sort_members(members: list[Member]) -> list[Member]:

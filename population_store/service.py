@@ -112,8 +112,11 @@ class StoreService:
                 items.append(None)
             except ParamError as exc:
                 items.append(SubmitItem(error=str(exc)))
+        before = self.store.next_job_id
         accepted = iter(self.store.submit(msg.agent, msg.kind, plans) if plans else [])
         out = [it if it is not None else next(accepted) for it in items]
+        if self.store.next_job_id != before:  # new work: wake idle workers
+            self.session.put(self.keys.queued, b"")
         return SubmitReply(run=self.run, items=out, stopped=self.store.stopped)
 
     def _lease(self, msg: LeaseRequest) -> LeaseReply:

@@ -1,0 +1,202 @@
+"""Overhead of the bus and the store, measured with real processes on loopback.
+
+1. Bus plus store cost per evaluation: one worker with a trivial evaluator (``sleep:0``)
+   drains a full queue; the median interval between completions is the cost of a
+   lease, a result and their commits.
+2. Store submissions per second: one client submits one new candidate per request,
+   back to back (and two clients at once).
+3. Real evaluator in its deterministic mode: the throughput of 2 workers against 1,
+   on the same 30 random plans.
+
+    python -m bench.overhead            # writes bench/results/overhead.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import itertools
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+
+from agents.run import Team, free_port
+from bench.machine import describe_machine
+from bench.plans import random_plans
+from population_store.bus import BusOptions, Keys, open_session, request
+from population_store.protocol import RunConfig, Stats, SubmitReply, SubmitRequest, decode
+from population_store.sqlite_store import SqliteStore
+from scenarios import load_scenario
+
+
+class Harness:
+    """A router and a store on a free loopback port, for one measurement."""
+
+    def __init__(self, name: str, root: Path) -> None:
+        self.dir = root / name
+        self.dir.mkdir(parents=True)
+        self.run = f"bench-{name}"
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        sc = load_scenario("scenario1")
+        cfg = RunConfig(run=self.run, scenario=sc.model_dump(mode="json"), rounds=10**6)
+        SqliteStore(self.dir / "store.sqlite", cfg).close()
+        self.team = Team(log_dir=self.dir)
+        self.team.start("router", ["router", "--listen", self.endpoint])
+        self.team.start("store", ["store", "--db", str(self.dir / "store.sqlite"), *self.bus])
+        self.session = open_session(BusOptions(connect=(self.endpoint,)), deadline_s=30)
+        self.keys = Keys(self.run)
+        self.stats: Stats | None = None
+        self.session.declare_subscriber(self.keys.stats, self._on_stats)
+
+    @property
+    def bus(self) -> list[str]:
+        return ["--connect", self.endpoint, "--run", self.run]
+
+    def _on_stats(self, sample: zenoh.Sample) -> None:
+        self.stats = decode(sample.payload.to_bytes(), Stats)
+
+    def submit(self, candidates: list[list[float]], agent: str = "bench") -> SubmitReply:
+        req = SubmitRequest(run=self.run, agent=agent, kind="bench", candidates=candidates)
+        return request(self.session, self.keys.submit, req, SubmitReply, timeout_s=30)
+
+    def wait_evaluations(self, n: int, timeout_s: float) -> None:
+        end = time.monotonic() + timeout_s
+        while not (self.stats and self.stats.evaluations >= n):
+            if time.monotonic() > end:
+                raise TimeoutError(f"{n} evaluations not reached in {timeout_s} s")
+            time.sleep(0.05)
+
+    def completion_times(self) -> list[float]:
+        store = SqliteStore.create_or_open(self.dir / "store.sqlite", None)
+        try:
+            return sorted(m.created_s for m in store.archive.values())
+        finally:
+            store.close()
+
+    def close(self) -> None:
+        self.session.close()
+        self.team.stop()
+
+
+def per_evaluation_cost(root: Path, n: int) -> dict:
+    h = Harness("trivial", root)
+    try:
+        plans = random_plans(load_scenario("scenario1"), n, seed=11)
+        for i in range(0, n, 100):
+            h.submit(plans[i : i + 100])
+        h.team.start("worker", ["worker", "--evaluator", "sleep:0", *h.bus])
+        h.wait_evaluations(n, 300)
+        t = h.completion_times()
+    finally:
+        h.close()
+    gaps = [b - a for a, b in itertools.pairwise(t)][10:]  # skip the worker's first jobs
+    return {
+        "n": n,
+        "median_ms": 1000 * statistics.median(gaps),
+        "mean_ms": 1000 * statistics.mean(gaps),
+        "p90_ms": 1000 * sorted(gaps)[int(0.9 * len(gaps))],
+    }
+
+
+def submissions_per_second(root: Path, seconds: float, clients: int) -> dict:
+    h = Harness(f"submit{clients}", root)
+    plans = random_plans(load_scenario("scenario1"), 200_000, seed=12)
+    counts = [0] * clients
+    lat: list[float] = []
+
+    def client(i: int) -> None:
+        end = time.monotonic() + seconds
+        k = i
+        while time.monotonic() < end:
+            t0 = time.perf_counter()
+            h.submit([plans[k]], agent=f"bench{i}")
+            lat.append(time.perf_counter() - t0)
+            counts[i] += 1
+            k += clients
+
+    try:
+        h.submit([plans[-1]])  # warm up
+        threads = [threading.Thread(target=client, args=(i,)) for i in range(clients)]
+        t0 = time.monotonic()
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+        elapsed = time.monotonic() - t0
+    finally:
+        h.close()
+    return {"clients": clients, "per_s": sum(counts) / elapsed, "median_ms": 1000 * statistics.median(lat)}
+
+
+def worker_scaling(root: Path, n: int) -> dict:
+    out = {}
+    plans = random_plans(load_scenario("scenario1"), n, seed=13)
+    for workers in (1, 2):
+        h = Harness(f"real{workers}", root)
+        try:
+            h.submit(plans)
+            for i in range(workers):
+                h.team.start(f"worker{i}", ["worker", *h.bus])
+            h.wait_evaluations(n, 600)
+            t = h.completion_times()
+        finally:
+            h.close()
+        skip = 2 * workers  # the first completions include start-up
+        out[workers] = (len(t) - 1 - skip) / (t[-1] - t[skip])
+    return {"n": n, "one": out[1], "two": out[2], "ratio": out[2] / out[1]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--trivial", type=int, default=1000, help="jobs for the per-evaluation cost")
+    ap.add_argument("--submit-s", type=float, default=5.0)
+    ap.add_argument("--real", type=int, default=30, help="plans for the worker scaling")
+    ap.add_argument("--out", type=Path, default=Path("bench/results/overhead.md"))
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        cost = per_evaluation_cost(root, args.trivial)
+        print(f"per evaluation: median {cost['median_ms']:.2f} ms", flush=True)
+        subs = [submissions_per_second(root, args.submit_s, c) for c in (1, 2)]
+        for s in subs:
+            print(f"submissions: {s['per_s']:.0f}/s with {s['clients']} client(s)", flush=True)
+        scale = worker_scaling(root, args.real)
+        print(f"real evaluator: 1 worker {scale['one']:.2f}/s, 2 workers {scale['two']:.2f}/s", flush=True)
+    cmd = " ".join(["python -m bench.overhead", *(argv if argv is not None else sys.argv[1:])])
+    lines = [
+        "# Bus and store overhead",
+        "",
+        f"- date: {dt.date.today().isoformat()}",
+        f"- machine: {describe_machine()}",
+        f"- command: `{cmd}`",
+        "- every process real, on loopback: a Python zenoh router, the SQLite store (WAL, a commit "
+        "per command), workers",
+        "",
+        "| measure | figure | bar |",
+        "|---|---|---|",
+        f"| bus + store cost per evaluation (trivial evaluator, {cost['n']} jobs, 1 worker): median "
+        f"interval between completions | {cost['median_ms']:.2f} ms (mean {cost['mean_ms']:.2f}, "
+        f"p90 {cost['p90_ms']:.2f}) | <= 2 ms |",
+    ]
+    for s in subs:
+        lines.append(
+            f"| store submissions per second, {s['clients']} client(s), one new candidate per request "
+            f"| {s['per_s']:.0f}/s (median round trip {s['median_ms']:.2f} ms) | >= 500/s |"
+        )
+    lines.append(
+        f"| real evaluator (deterministic mode), {scale['n']} scenario-1 plans: 2 workers against 1 "
+        f"| {scale['ratio']:.2f}x ({scale['two']:.2f}/s against {scale['one']:.2f}/s) | >= 1.8x |"
+    )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
