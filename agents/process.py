@@ -208,7 +208,11 @@ def run_agent(
         log.info("%s joined run %s", agent_id, run)
         try:
             while True:
-                agent.step(ctx)
+                try:
+                    agent.step(ctx)
+                except (ProtocolError, TimeoutError) as exc:  # the store refused or is away: carry on
+                    log.warning("%s: %s; retrying", agent_id, exc)
+                    ctx.stop_event.wait(1.0)
         except Stopped:
             log.info("%s: run stopped after %d evaluations asked", agent_id, ctx.asked)
     return 0

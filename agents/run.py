@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import subprocess
 import sys
 import threading
 import time
-import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -76,6 +74,7 @@ def run_team(
     else:
         config = SqliteStore.read_config(db) or config
     run = config.run
+    signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops the team as Ctrl-C does
     endpoint = listen or f"tcp/127.0.0.1:{free_port()}"
     bus = ["--connect", endpoint, "--run", run]
     team = Team(log_dir=out)
@@ -133,6 +132,10 @@ def run_team(
     return result
 
 
+def _interrupt(*_: object) -> None:
+    raise KeyboardInterrupt
+
+
 def build_result(db: Path, wall_time_s: float, interrupted: bool = False) -> dict:
     """The result file, from the store's database."""
     config = SqliteStore.read_config(db)
@@ -157,11 +160,3 @@ def build_result(db: Path, wall_time_s: float, interrupted: bool = False) -> dic
         }
     finally:
         store.close()
-
-
-def new_run_id() -> str:
-    return f"r{uuid.uuid4().hex[:8]}"
-
-
-def default_workers() -> int:
-    return os.cpu_count() or 1

@@ -84,28 +84,33 @@ def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: 
         _sub = session.declare_subscriber(keys.control, on_control)
         _queued = session.declare_subscriber(keys.queued, lambda _s: work.set())
         idle, done = 0.02, 0
+        job = None
         log.info("worker %s serving run %s (%s)", worker_id, run, evaluator)
         while not stop.is_set():
-            lease = request_retry(
-                session, keys.jobs, LeaseRequest(run=run, worker=worker_id), LeaseReply, 120
-            )
-            if lease.stopped:
-                break
-            if lease.job is None:
+            if job is None:
+                lease = request_retry(
+                    session, keys.jobs, LeaseRequest(run=run, worker=worker_id), LeaseReply, 120
+                )
+                if lease.stopped:
+                    break
+                job = lease.job
+            if job is None:
                 # Wait for the store's announcement; poll now and then in case one was lost.
                 work.wait(idle)
                 work.clear()
                 idle = min(1.0, idle * 2)
                 continue
             idle = 0.02
-            job = lease.job
             result = evaluate(job.key, job.params)
             req = CompleteRequest(
-                run=run, worker=worker_id, job_id=job.job_id, key=job.key, evaluation=result
+                run=run, worker=worker_id, job_id=job.job_id, key=job.key, evaluation=result, lease_next=True
             )
             ack = request_retry(session, keys.complete, req, CompleteReply, 600)
             done += 1
             if ack.duplicate:
                 log.info("job %d was already done elsewhere", job.job_id)
+            job = ack.next_job
+            if ack.stopped:
+                break
         log.info("worker %s: %d jobs done", worker_id, done)
     return 0

@@ -28,8 +28,8 @@ import zenoh
 from agents.run import Team, free_port
 from bench.machine import describe_machine
 from bench.plans import random_plans
-from population_store.bus import BusOptions, Keys, open_session, request
-from population_store.protocol import RunConfig, Stats, SubmitReply, SubmitRequest, decode
+from population_store.bus import BusOptions, Keys, open_session, request, request_retry
+from population_store.protocol import ConfigRequest, RunConfig, Stats, SubmitReply, SubmitRequest, decode
 from population_store.sqlite_store import SqliteStore
 from scenarios import load_scenario
 
@@ -50,6 +50,7 @@ class Harness:
         self.team.start("store", ["store", "--db", str(self.dir / "store.sqlite"), *self.bus])
         self.session = open_session(BusOptions(connect=(self.endpoint,)), deadline_s=30)
         self.keys = Keys(self.run)
+        request_retry(self.session, self.keys.config, ConfigRequest(run=self.run), RunConfig)  # store is up
         self.stats: Stats | None = None
         self.session.declare_subscriber(self.keys.stats, self._on_stats)
 
@@ -134,6 +135,7 @@ def submissions_per_second(root: Path, seconds: float, clients: int) -> dict:
 
 
 def worker_scaling(root: Path, n: int) -> dict:
+    """Throughput over the middle 80% of completions, so start-up and the tail do not count."""
     out = {}
     plans = random_plans(load_scenario("scenario1"), n, seed=13)
     for workers in (1, 2):
@@ -142,12 +144,12 @@ def worker_scaling(root: Path, n: int) -> dict:
             h.submit(plans)
             for i in range(workers):
                 h.team.start(f"worker{i}", ["worker", *h.bus])
-            h.wait_evaluations(n, 600)
+            h.wait_evaluations(n, 900)
             t = h.completion_times()
         finally:
             h.close()
-        skip = 2 * workers  # the first completions include start-up
-        out[workers] = (len(t) - 1 - skip) / (t[-1] - t[skip])
+        a, b = int(0.1 * len(t)), int(0.9 * len(t))
+        out[workers] = (b - a) / (t[b] - t[a])
     return {"n": n, "one": out[1], "two": out[2], "ratio": out[2] / out[1]}
 
 
@@ -155,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--trivial", type=int, default=1000, help="jobs for the per-evaluation cost")
     ap.add_argument("--submit-s", type=float, default=5.0)
-    ap.add_argument("--real", type=int, default=30, help="plans for the worker scaling")
+    ap.add_argument("--real", type=int, default=200, help="plans for the worker scaling")
     ap.add_argument("--out", type=Path, default=Path("bench/results/overhead.md"))
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:

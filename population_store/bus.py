@@ -61,36 +61,28 @@ def open_session(opts: BusOptions, deadline_s: float = 10.0) -> zenoh.Session:
 
 
 class Keys:
-    """The key space of one run, under ``ateams/<run>/``."""
+    """The key space of one run, under ``ateams/<run>/`` (documented in the README)."""
 
     def __init__(self, run: str) -> None:
         self.run = run
-        self.root = f"ateams/{run}"
-
-    def __getattr__(self, name: str) -> str:
-        if name in (
-            "population",
-            "submit",
-            "jobs",
-            "complete",
-            "remove",
-            "config",
-            "control",
-            "stats",
-            "results",
-        ):
-            return f"{self.root}/{name}"
-        raise AttributeError(name)
+        self.root = root = f"ateams/{run}"
+        self.population = f"{root}/population"
+        self.submit = f"{root}/submit"
+        self.jobs = f"{root}/jobs"
+        self.complete = f"{root}/complete"
+        self.results = f"{root}/results"
+        self.remove = f"{root}/remove"
+        self.config = f"{root}/config"
+        self.control = f"{root}/control"
+        self.stats = f"{root}/stats"
+        self.queued = f"{root}/queued"
+        self.alive_all = f"{root}/alive/**"
 
     def evaluated(self, agent: str) -> str:
         return f"{self.root}/evaluated/{agent}"
 
     def alive(self, role: str, ident: str) -> str:
         return f"{self.root}/alive/{role}/{ident}"
-
-    @property
-    def alive_all(self) -> str:
-        return f"{self.root}/alive/**"
 
 
 def request(

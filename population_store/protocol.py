@@ -98,11 +98,15 @@ class CompleteRequest(Message):
     job_id: int
     key: str
     evaluation: dict[str, Any]
+    lease_next: bool = False
+    """Lease the next job in the same round trip."""
 
 
 class CompleteReply(Message):
     accepted: bool
     duplicate: bool = False
+    next_job: Job | None = None
+    stopped: bool = False
 
 
 class ResultsRequest(Message):

@@ -79,6 +79,17 @@ class StoreService:
             f"{k.root}/alive/worker/*", self._on_worker, history=True
         )
         self._token = self.session.liveliness().declare_token(k.alive("store", "0"))
+        self._release_absent_workers()
+
+    def _release_absent_workers(self) -> None:
+        """On (re)start: a job leased to a worker that is not online goes back to the queue."""
+        replies = self.session.liveliness().get(f"{self.keys.root}/alive/worker/*", timeout=2.0)
+        online = {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok is not None}
+        with self.lock:
+            holders = {j.worker for j in self.store.jobs.values() if j.status == "leased"} - online
+            for worker in holders:
+                n = self.store.release_worker(worker)
+                log.warning("worker %s is not online: %d job(s) back in the queue", worker, n)
 
     # -- request plumbing ----------------------------------------------------------------
     def _wrap(self, model: type, fn: Callable) -> Callable[[zenoh.Query], None]:
@@ -134,7 +145,10 @@ class StoreService:
             for agent in c.waiters:
                 self.session.put(self.keys.evaluated(agent), note)
             self._check_stop()
-        return CompleteReply(run=self.run, accepted=c.accepted, duplicate=c.duplicate)
+        nxt = self.store.lease(msg.worker, time.time()) if msg.lease_next else None
+        return CompleteReply(
+            run=self.run, accepted=c.accepted, duplicate=c.duplicate, next_job=nxt, stopped=self.store.stopped
+        )
 
     def _results(self, msg: ResultsRequest) -> ResultsReply:
         return ResultsReply(

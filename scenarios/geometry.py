@@ -8,8 +8,7 @@ through the junction.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -49,25 +48,18 @@ class Polyline:
 
     def project(self, x: float, y: float, s_lo: float, s_hi: float) -> float:
         """The s of the Euclidean nearest point to (x, y) on the section [s_lo, s_hi]."""
-        best_d, best_s = math.inf, s_lo
-        p = np.array([x, y])
-        for i in range(len(self.s) - 1):
-            a_s, b_s = self.s[i], self.s[i + 1]
-            lo, hi = max(a_s, s_lo), min(b_s, s_hi)
-            if hi < lo or b_s <= a_s:
-                continue
-            a, b = self.xy[i], self.xy[i + 1]
-            ab = b - a
-            t = float(np.dot(p - a, ab) / np.dot(ab, ab))
-            seg = b_s - a_s
-            t = min(max(t, (lo - a_s) / seg), (hi - a_s) / seg)
-            q = a + t * ab
-            d = float(np.hypot(*(p - q)))
-            if d < best_d - 1e-12:
-                best_d, best_s = d, a_s + t * seg
-        if best_d == math.inf:  # zero-length section
+        a_s, b_s = self.s[:-1], self.s[1:]
+        lo, hi = np.maximum(a_s, s_lo), np.minimum(b_s, s_hi)
+        ok = (hi >= lo) & (b_s > a_s)
+        if not ok.any():  # zero-length section
             return s_lo
-        return best_s
+        a, ab = self.xy[:-1][ok], (self.xy[1:] - self.xy[:-1])[ok]
+        seg = (b_s - a_s)[ok]
+        t = np.einsum("ij,ij->i", np.array([x, y]) - a, ab) / np.einsum("ij,ij->i", ab, ab)
+        t = np.clip(t, (lo[ok] - a_s[ok]) / seg, (hi[ok] - a_s[ok]) / seg)
+        d = np.hypot(*(np.array([x, y]) - (a + t[:, None] * ab)).T)
+        i = int(np.argmin(d))  # the first of equally near points, as a scan would pick
+        return float(a_s[ok][i] + t[i] * seg[i])
 
 
 @dataclass(frozen=True)
@@ -76,6 +68,7 @@ class RoadNetwork:
 
     lines: dict[str, Polyline]
     home_points: int  # number of listed points on `home` (Depot 1 ... junction)
+    _memo: dict = field(default_factory=dict, compare=False, repr=False)
 
     @classmethod
     def from_roads(cls, roads: Roads) -> RoadNetwork:
@@ -112,12 +105,24 @@ class RoadNetwork:
 
     def section(self, rng: StopRange) -> tuple[float, float]:
         """The [s_lo, s_hi] of a stop range's road section."""
+        key = ("section", rng.branch, rng.orders)
+        if key not in self._memo:
+            self._memo[key] = self._section(rng)
+        return self._memo[key]
+
+    def _section(self, rng: StopRange) -> tuple[float, float]:
         a = self.order_pos(rng.branch, rng.orders[0]).s_km
         b = self.order_pos(rng.branch, rng.orders[1]).s_km
         return (min(a, b), max(a, b))
 
     def box(self, rng: StopRange) -> tuple[tuple[float, float], tuple[float, float]]:
         """((x_lo, x_hi), (y_lo, y_hi)) of the section's bounding box plus the margin."""
+        key = ("box", rng.branch, rng.orders)
+        if key not in self._memo:
+            self._memo[key] = self._box(rng)
+        return self._memo[key]
+
+    def _box(self, rng: StopRange) -> tuple[tuple[float, float], tuple[float, float]]:
         line = self.lines[rng.branch]
         s_lo, s_hi = self.section(rng)
         inner = [line.point_at(s_lo), line.point_at(s_hi)]

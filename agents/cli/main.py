@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import uuid
 from pathlib import Path
 from typing import Annotated
 
@@ -13,14 +15,9 @@ from rich.console import Console
 
 from agents.cli.errors import fail, one_line_errors
 from agents.cli.tables import evaluation_table, print_table, route_table, scenarios_table
-from agents.process import run_agent
-from agents.router import run_router
-from agents.run import default_workers, new_run_id, run_team
-from agents.worker import run_worker
-from inner_solver import Evaluation, evaluate, parse_params
+from inner_solver import Evaluation, parse_params
 from population_store.bus import BusOptions
 from population_store.protocol import RunConfig
-from population_store.service import run_store
 from population_store.sqlite_store import SqliteStore
 from scenarios import builtin_names, load_scenario
 from scenarios.loader import describe_validation_error
@@ -86,6 +83,8 @@ def evaluate_cmd(
 
     Example: ateams evaluate --scenario scenario1 --params 4.99,11.65,14.70,4.02,20,20,1 --json out.json
     """
+    from inner_solver import evaluate
+
     sc = load_scenario(scenario)
     settings = solver_settings(sc.solver, time_limit, budget, objective, copies)
     ev = evaluate(sc, parse_params(params), settings)
@@ -159,6 +158,8 @@ def router_cmd(
 
     Example: ateams router --listen tcp/127.0.0.1:7447
     """
+    from agents.router import run_router
+
     _logging()
     raise typer.Exit(run_router(_bus(connect, listen, config)))
 
@@ -209,6 +210,8 @@ def store_cmd(
 
     Example: ateams store --db run.sqlite --run demo --connect tcp/127.0.0.1:7447 --scenario scenario3
     """
+    from population_store.service import run_store
+
     _logging()
     cfg = _run_config(
         run, scenario, population_size, rounds, max_evals, max_minutes, seed, time_limit, budget
@@ -229,6 +232,8 @@ def worker_cmd(
 
     Example: ateams worker --connect tcp/127.0.0.1:7447 --run demo
     """
+    from agents.worker import run_worker
+
     _logging()
     raise typer.Exit(run_worker(_bus(connect, listen, config), run, evaluator))
 
@@ -246,6 +251,7 @@ def agent_cmd(
 
     Example: ateams agent nm --connect tcp/127.0.0.1:7447 --run demo
     """
+    from agents.process import run_agent
     from agents.search import AGENTS
 
     if kind not in AGENTS:
@@ -258,7 +264,7 @@ def agent_cmd(
 @one_line_errors
 def run_cmd(
     scenario: Annotated[str, typer.Option(help="a built-in name or a .toml/.json file")] = "scenario1",
-    workers: Annotated[int, typer.Option(help="evaluation workers (default: cores)")] = default_workers(),
+    workers: Annotated[int, typer.Option(help="evaluation workers (default: cores)")] = os.cpu_count() or 1,
     seed: int = 0,
     max_evals: Annotated[int | None, typer.Option(help="stop after this many evaluations")] = None,
     max_minutes: Annotated[float | None, typer.Option(help="stop after this many minutes")] = None,
@@ -280,6 +286,8 @@ def run_cmd(
 
     Example: ateams run --scenario scenario1 --workers 2 --seed 1 --out out
     """
+    from agents.run import run_team
+
     if resume:
         recorded = SqliteStore.read_config(out / "store.sqlite") if (out / "store.sqlite").exists() else None
         if recorded is None:
@@ -287,7 +295,7 @@ def run_cmd(
         cfg = recorded
     else:
         cfg = _run_config(
-            run or new_run_id(),
+            run or f"r{uuid.uuid4().hex[:8]}",
             scenario,
             population_size,
             rounds,

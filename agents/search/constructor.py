@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from scipy.stats import qmc
-
 from agents.search.base import Context
 
 BATCH = 8
@@ -13,6 +11,8 @@ class Constructor:
     kind = "constructor"
 
     def __init__(self, seed: int) -> None:
+        from scipy.stats import qmc  # heavy: imported by the one process that samples
+
         self.sampler = qmc.LatinHypercube(d=7, seed=seed)
 
     def proposals(self, ctx: Context) -> list[list[float]]:

@@ -5,7 +5,6 @@ the new best, with a randomised initial simplex so that ties and plateaus do not
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import minimize
 
 from agents.search.base import Context, penalised
 from agents.search.space import DEPOT
@@ -18,6 +17,8 @@ class NelderMeadImprover:
     kind = "nm"
 
     def step(self, ctx: Context) -> None:
+        from scipy.optimize import minimize  # heavy: imported by the one process that uses it
+
         pop = [m for m in ctx.population() if m.feasible]
         if not pop:
             ctx.wait_for_change(2.0)
