@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 
@@ -47,6 +48,7 @@ from population_store.store import MemoryStore
 from scenarios.model import Scenario
 
 log = logging.getLogger("ateams.store")
+RATE_WINDOW_S = 5.0
 
 
 class StoreService:
@@ -60,7 +62,7 @@ class StoreService:
         self.lock = threading.Lock()
         self.scenario = Scenario.model_validate(store.config.scenario)
         self.rejected = 0
-        self._last_stats = (time.monotonic(), store.evaluated)
+        self._rate_window: deque[tuple[float, int]] = deque()  # (time, evaluations), last 5 s
         self.done = threading.Event()
 
     def serve(self) -> None:
@@ -156,7 +158,7 @@ class StoreService:
         )
 
     def _remove(self, msg: RemoveRequest) -> RemoveReply:
-        gone = self.store.remove(msg.keys)
+        gone = self.store.remove(msg.keys, agent=msg.agent, kind="destroyer")
         if gone:
             log.info("%s removed %d member(s): %s", msg.agent, len(gone), msg.reason)
             update = PopulationUpdate(run=self.run, seq=self.store.seq, removed=gone, best=self.store.best())
@@ -194,9 +196,12 @@ class StoreService:
             self._check_stop()
             queued, leased = self.store.counts()
             now = time.monotonic()
-            t0, n0 = self._last_stats
-            rate = (self.store.evaluated - n0) / max(now - t0, 1e-9)
-            self._last_stats = (now, self.store.evaluated)
+            window = self._rate_window
+            window.append((now, self.store.evaluated))
+            while now - window[0][0] > RATE_WINDOW_S:
+                window.popleft()
+            t0, n0 = window[0]
+            rate = (self.store.evaluated - n0) / (now - t0) if now > t0 else 0.0
             members = self.store.members()
             stats = Stats(
                 run=self.run,

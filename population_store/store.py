@@ -213,7 +213,10 @@ class MemoryStore:
     def _infeasible_better(self, member: Member) -> bool:
         return sort_members([member, self.best()])[0] is member
 
-    def remove(self, keys: list[str]) -> list[str]:
+    def remove(self, keys: list[str], agent: str | None = None, kind: str = "destroyer") -> list[str]:
+        if agent is not None and agent not in self.agents:
+            self.agents[agent] = AgentStats(kind)
+            self._save_agent(agent)
         gone = [k for k in keys if k in self.population]
         if not gone:
             return []

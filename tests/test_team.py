@@ -8,6 +8,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from population_store.bus import BusOptions, Keys, open_session, request
 from population_store.protocol import (
@@ -158,3 +159,59 @@ def test_attach_an_improver_and_join_late(tmp_path: Path) -> None:
     nm = [a for a in result["agents"].values() if a["kind"] == "nm"]
     assert len(nm) == 2 and all(a["evaluations_asked"] > 0 for a in nm)
     assert extra.returncode == 0 and _leftovers(run) == []
+
+
+def test_store_rejects_bad_messages_and_keeps_serving(tmp_path: Path) -> None:
+    """Garbage, another version, another run, oversize and out-of-range plans: each gets an
+    error reply (or a per-candidate error), and the store goes on answering."""
+    import msgpack
+
+    from agents.run import Team
+    from population_store.protocol import RunConfig, SubmitReply, SubmitRequest, encode
+    from population_store.sqlite_store import SqliteStore
+    from scenarios import load_scenario
+
+    run = "itest-bad"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    cfg = RunConfig(run=run, scenario=load_scenario("scenario1").model_dump(mode="json"))
+    SqliteStore(tmp_path / "s.db", cfg).close()
+    team = Team(log_dir=tmp_path)
+    keys = Keys(run)
+    try:
+        team.start("router", ["router", "--listen", endpoint])
+        team.start("store", ["store", "--db", str(tmp_path / "s.db"), "--connect", endpoint, "--run", run])
+        with open_session(BusOptions(connect=(endpoint,)), deadline_s=30) as s:
+            good = SubmitRequest(
+                run=run, agent="t", kind="t", candidates=[[4.99, 11.65, 14.70, 4.02, 20, 20, 1]]
+            )
+            wait_for(lambda: _answers(s, keys.submit, encode(good)), 30, "the store to answer")
+            bad = [
+                b"\xc1garbage",
+                msgpack.packb({"v": 9, "run": run}),
+                encode(good.model_copy(update={"run": "someone-else"})),
+                b"\x00" * ((1 << 20) + 10),
+            ]
+            for key in (keys.submit, keys.jobs, keys.complete, keys.remove, keys.population):
+                for payload in bad:
+                    replies = list(s.get(key, payload=payload, timeout=5.0))
+                    assert len(replies) == 1 and replies[0].err is not None, key
+            nan = SubmitRequest(
+                run=run,
+                agent="t",
+                kind="t",
+                candidates=[[float("nan"), 1, 2, 3, 4, 5, 1], [4.99, 11.65, 14.70, 4.02, 99, 20, 1]],
+            )
+            reply = request(s, keys.submit, nan, SubmitReply)
+            assert "not a finite number" in reply.items[0].error and "w1 = 99" in reply.items[1].error
+            again = request(s, keys.submit, good, SubmitReply)
+            assert again.items[0].key == "b1@1413,b2@11280,w20,w20,d1"
+        db = sqlite3.connect(tmp_path / "s.db")
+        assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        assert db.execute("SELECT count(*) FROM jobs").fetchone()[0] == 1
+        assert team.procs[1][1].poll() is None  # the store is still running
+    finally:
+        team.stop()
+
+
+def _answers(s: zenoh.Session, key: str, payload: bytes) -> bool:
+    return any(r.ok is not None for r in s.get(key, payload=payload, timeout=2.0))
