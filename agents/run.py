@@ -103,24 +103,14 @@ def run_team(
                 team.start(kind, ["agent", kind, *bus])
             for i in range(workers):
                 team.start(f"worker{i}", ["worker", "--evaluator", evaluator, *bus])
-            last_print = 0.0
-            while not done.wait(0.5):
-                if store.poll() is not None:
-                    break
-                st = stats_box.get("last")
-                if progress and st and time.monotonic() - last_print >= 2.0:
-                    last_print = time.monotonic()
-                    best = (
-                        f"{st.best.objective_min:.2f} min"
-                        if st.best and st.best.feasible
-                        else "none feasible"
-                    )
-                    print(
-                        f"[{st.elapsed_s:6.0f} s] evaluations {st.evaluations} ({st.evals_per_s:.1f}/s), "
-                        f"in flight {st.in_flight}, queued {st.queued}, population {st.population} "
-                        f"({st.feasible} feasible), best {best}",
-                        flush=True,
-                    )
+            with Progress(enabled=progress) as show:
+                while not done.wait(0.5):
+                    if store.poll() is not None:
+                        break
+                    if "last" in stats_box:
+                        show.update(stats_box["last"])
+                if "last" in stats_box:
+                    show.update(stats_box["last"], final=True)
             store.wait(30)
     except KeyboardInterrupt:
         interrupted = True
@@ -130,6 +120,46 @@ def run_team(
     result = build_result(db, time.monotonic() - started, interrupted)
     (out / "result.json").write_text(json.dumps(result, indent=2) + "\n")
     return result
+
+
+def progress_line(st: Stats) -> str:
+    best = f"{st.best.objective_min:.2f} min" if st.best and st.best.feasible else "none feasible yet"
+    return (
+        f"[{st.elapsed_s:6.0f} s] evaluations {st.evaluations} ({st.evals_per_s:.1f}/s), "
+        f"in flight {st.in_flight}, queued {st.queued}, population {st.population} "
+        f"({st.feasible} feasible), best {best}"
+    )
+
+
+class Progress:
+    """A live line on a terminal; a plain log line every few seconds otherwise."""
+
+    def __init__(self, enabled: bool = True, every_s: float = 5.0) -> None:
+        self.enabled, self.every_s = enabled, every_s
+        self.tty = sys.stdout.isatty()
+        self.live = None
+        self.last = 0.0
+
+    def __enter__(self) -> Progress:
+        if self.enabled and self.tty:
+            from rich.live import Live
+
+            self.live = Live("starting ...", refresh_per_second=4, transient=False)
+            self.live.__enter__()
+        return self
+
+    def update(self, st: Stats, final: bool = False) -> None:
+        if not self.enabled:
+            return
+        if self.live is not None:
+            self.live.update(progress_line(st))
+        elif final or time.monotonic() - self.last >= self.every_s:
+            self.last = time.monotonic()
+            print(progress_line(st), flush=True)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.live is not None:
+            self.live.__exit__(None, None, None)
 
 
 def _interrupt(*_: object) -> None:

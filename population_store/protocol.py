@@ -136,6 +136,8 @@ class PopulationSnapshot(Message):
     members: list[Member]
     stopped: bool = False
     stop_reason: str | None = None
+    history: list[dict[str, Any]] = []
+    """Every improvement of the best: t_s, evaluations, objective_min, agent, key."""
 
 
 class PopulationUpdate(Message):

@@ -172,6 +172,7 @@ class StoreService:
             members=self.store.members(),
             stopped=self.store.stopped,
             stop_reason=self.store.stop_reason,
+            history=self.store.history,
         )
 
     def _on_worker(self, sample: zenoh.Sample) -> None:

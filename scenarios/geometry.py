@@ -144,6 +144,19 @@ class RoadNetwork:
             return abs(a.s_km - b.s_km)
         return a.s_km + b.s_km
 
+    def path_xy(self, a: RoadPos, b: RoadPos) -> np.ndarray:
+        """The points of the road path from a to b (through the junction when the branch changes)."""
+        if a.branch == b.branch:
+            return self._stretch(a.branch, a.s_km, b.s_km)
+        return np.vstack([self._stretch(a.branch, a.s_km, 0.0), self._stretch(b.branch, 0.0, b.s_km)])
+
+    def _stretch(self, branch: str, s_from: float, s_to: float) -> np.ndarray:
+        line = self.lines[branch]
+        lo, hi = sorted((s_from, s_to))
+        inner = [tuple(p) for p, s in zip(line.xy, line.s, strict=True) if lo < s < hi]
+        pts = [line.point_at(lo), *inner, line.point_at(hi)]
+        return np.array(pts if s_from <= s_to else pts[::-1])
+
     def on_path(self, a: RoadPos, b: RoadPos, p: RoadPos, tol_km: float = 1e-6) -> bool:
         """Whether p lies on the road path from a to b."""
         if a.branch == b.branch:

@@ -78,6 +78,7 @@ def evaluate_cmd(
     copies: Annotated[int | None, typer.Option(help="recharge copies per depot and stop")] = None,
     json_out: Annotated[Path | None, typer.Option("--json", help="write the evaluation here")] = None,
     route: Annotated[bool, typer.Option(help="also print the UAV route node by node")] = False,
+    plot: Annotated[Path | None, typer.Option(help="draw the plan (map, both routes) to this PNG")] = None,
 ) -> None:
     """Evaluate one UGV plan: the UAV route and the paper's Table III metrics.
 
@@ -94,6 +95,11 @@ def evaluate_cmd(
     if json_out is not None:
         json_out.write_text(ev.model_dump_json(indent=2) + "\n")
         Console(stderr=True).print(f"wrote {json_out}")
+    if plot is not None:
+        from agents.cli.plots import route_figure, save
+
+        save(route_figure(sc, ev), plot)
+        Console(stderr=True).print(f"wrote {plot}")
 
 
 @scenarios_app.callback()
@@ -316,6 +322,50 @@ def run_cmd(
     elif best:
         print_table(evaluation_table(Evaluation.model_validate(best)))
     print(f"wrote {out / 'result.json'}")
+
+
+@app.command("watch")
+def watch_cmd(
+    run: RunOpt,
+    connect: ConnectOpt = [],  # noqa: B006
+    listen: ListenOpt = [],  # noqa: B006
+    config: ConfigOpt = None,
+    once: Annotated[bool, typer.Option(help="print one snapshot and exit (for scripts)")] = False,
+) -> None:
+    """Watch a running search live: population, agents online, throughput, improvements.
+
+    Example: ateams watch --connect tcp/127.0.0.1:7447 --run demo
+    """
+    from agents.cli.watch import watch
+    from population_store.bus import open_session
+
+    try:
+        with open_session(_bus(connect, listen, config)) as session:
+            code = watch(session, run, once)
+    except (ConnectionError, TimeoutError) as exc:
+        raise fail(f"cannot watch run {run}: {exc}") from None
+    raise typer.Exit(code)
+
+
+@app.command("report")
+def report_cmd(
+    result: Annotated[Path, typer.Argument(help="a result.json of ateams run")],
+    out: Annotated[Path | None, typer.Option(help="where to write (default: beside the result)")] = None,
+) -> None:
+    """Write report.md (the paper's Table III) and route.png, phases.png, convergence.png.
+
+    Example: ateams report out/result.json --out out/report
+    """
+    from agents.cli.report import write_report
+
+    if not result.exists():
+        raise fail(f"{result} does not exist")
+    try:
+        files = write_report(result, out or result.parent)
+    except (ValueError, KeyError) as exc:
+        raise fail(str(exc)) from None
+    for f in files:
+        print(f"wrote {f}")
 
 
 def main() -> None:

@@ -1,0 +1,179 @@
+"""``ateams watch``: a live terminal view of a running search, from any machine.
+
+It joins at any time: the population and the history of improvements by query, then
+population updates, stats and liveliness as they come.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import zenoh
+from rich.console import Group
+from rich.live import Live
+from rich.table import Table
+from rich.text import Text
+
+from population_store.bus import Keys, request_retry
+from population_store.protocol import (
+    Member,
+    PopulationRequest,
+    PopulationSnapshot,
+    PopulationUpdate,
+    ProtocolError,
+    Stats,
+    decode,
+)
+from population_store.ranking import sort_members
+
+ROLES = ("store", "worker", "constructor", "ga", "nm", "destroyer")
+
+
+class Watcher:
+    """The watched state of one run, kept current by the bus callbacks."""
+
+    def __init__(self, session: zenoh.Session, run: str) -> None:
+        self.session, self.run, self.keys = session, run, Keys(run)
+        self.lock = threading.Lock()
+        self.stats: Stats | None = None
+        self.stats_at = 0.0
+        self.members: dict[str, Member] = {}
+        self.history: list[dict] = []
+        self.seq = -1
+        self.stopped_reason: str | None = None
+        self._subs = [
+            session.declare_subscriber(self.keys.stats, self._on_stats),
+            session.declare_subscriber(self.keys.population, self._on_update),
+        ]
+        self.snapshot()
+
+    def snapshot(self, deadline_s: float = 30.0) -> None:
+        snap = request_retry(
+            self.session,
+            self.keys.population,
+            PopulationRequest(run=self.run),
+            PopulationSnapshot,
+            deadline_s,
+        )
+        with self.lock:
+            self.members = {m.key: m for m in snap.members}
+            self.seq, self.history = snap.seq, snap.history
+            if snap.stopped:
+                self.stopped_reason = snap.stop_reason
+
+    def _on_stats(self, sample: zenoh.Sample) -> None:
+        try:
+            st = decode(sample.payload.to_bytes(), Stats, run=self.run)
+        except ProtocolError:
+            return
+        with self.lock:
+            self.stats, self.stats_at = st, time.monotonic()
+            if st.stopped:
+                self.stopped_reason = st.stop_reason
+
+    def _on_update(self, sample: zenoh.Sample) -> None:
+        try:
+            up = decode(sample.payload.to_bytes(), PopulationUpdate, run=self.run)
+        except ProtocolError:
+            return
+        with self.lock:
+            if up.seq != self.seq + 1:
+                self.seq = -2  # a gap: the next refresh queries the snapshot
+                return
+            for m in up.added:
+                self.members[m.key] = m
+            for k in up.removed:
+                self.members.pop(k, None)
+            self.seq = up.seq
+
+    def online(self) -> dict[str, list[str]]:
+        """Processes online, by role, from their liveliness tokens."""
+        out: dict[str, list[str]] = {r: [] for r in ROLES}
+        for reply in self.session.liveliness().get(self.keys.alive_all, timeout=2.0):
+            if reply.ok is not None:
+                parts = str(reply.ok.key_expr).split("/")
+                out.setdefault(parts[-2], []).append(parts[-1])
+        return out
+
+    def render(self, online: dict[str, list[str]], rows: int = 15) -> Group:
+        with self.lock:
+            st, members, history = self.stats, sort_members(list(self.members.values())), list(self.history)
+        head = Text(f"run {self.run}", style="bold")
+        if st:
+            best = f"{st.best.objective_min:.2f} min" if st.best and st.best.feasible else "none feasible yet"
+            head.append(
+                f"   {st.elapsed_s:.0f} s   evaluations {st.evaluations} done, {st.in_flight} in flight, "
+                f"{st.queued} queued, {st.evals_per_s:.1f}/s   population {len(members)} "
+                f"({sum(m.feasible for m in members)} feasible)   best {best}"
+            )
+        if self.stopped_reason:
+            head.append(f"\nstopped: {self.stopped_reason}", style="bold red")
+        agents = Table(title="online", title_justify="left", show_edge=False)
+        agents.add_column("role")
+        agents.add_column("count", justify="right")
+        agents.add_column("ids")
+        for role, ids in online.items():
+            agents.add_row(role, str(len(ids)), " ".join(sorted(ids))[:80])
+        pop = Table(
+            title=f"population (best {min(rows, len(members))} of {len(members)})", title_justify="left"
+        )
+        for col in (
+            "#",
+            "s1x",
+            "s1y",
+            "s2x",
+            "s2y",
+            "w1",
+            "w2",
+            "depot",
+            "objective",
+            "feasible",
+            "agent",
+            "age s",
+        ):
+            pop.add_column(col, justify="right" if col not in ("agent", "feasible") else "left")
+        now = st.elapsed_s if st else 0.0
+        for i, m in enumerate(members[:rows], 1):
+            p = m.params
+            pop.add_row(
+                str(i),
+                *(f"{v:.3f}" for v in p[:4]),
+                f"{p[4]:g}",
+                f"{p[5]:g}",
+                f"{p[6]:g}",
+                f"{m.objective_min:.2f}",
+                "yes" if m.feasible else f"no ({m.dropped} dropped)",
+                m.agent,
+                f"{max(0.0, now - m.created_s):.0f}",
+            )
+        imp = Table(title="improvements of the best", title_justify="left", show_edge=False)
+        for col in ("t s", "evaluations", "objective", "agent"):
+            imp.add_column(col, justify="right" if col != "agent" else "left")
+        for h in history[-8:]:
+            imp.add_row(f"{h['t_s']:.0f}", str(h["evaluations"]), f"{h['objective_min']:.2f}", h["agent"])
+        return Group(head, agents, pop, imp)
+
+
+def watch(session: zenoh.Session, run: str, once: bool, refresh_s: float = 1.0) -> int:
+    w = Watcher(session, run)
+    if once:
+        end = time.monotonic() + 3.0
+        while w.stats is None and time.monotonic() < end and not w.stopped_reason:
+            time.sleep(0.05)  # one stats publication (every 0.25 s) or give up after 3 s
+        from rich.console import Console
+
+        Console(width=140).print(w.render(w.online()))
+        return 0
+    with Live(w.render(w.online()), refresh_per_second=4, screen=False, vertical_overflow="visible") as live:
+        last_snapshot = time.monotonic()
+        while True:
+            time.sleep(refresh_s)
+            if w.seq < 0 or time.monotonic() - last_snapshot > 5.0:
+                w.snapshot()
+                last_snapshot = time.monotonic()
+            live.update(w.render(w.online()))
+            if w.stopped_reason:
+                w.snapshot()
+                live.update(w.render(w.online()))
+                return 0

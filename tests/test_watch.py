@@ -1,0 +1,108 @@
+"""`ateams watch`: a snapshot for scripts, and the live view under tmux, against a real run."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from population_store.bus import BusOptions, Keys, open_session
+from population_store.protocol import Stats, decode
+from tests.helpers import ATEAMS, free_port, wait_for
+
+
+def test_watch_once_and_live(tmp_path: Path) -> None:
+    if shutil.which("tmux") is None:
+        pytest.fail("tmux is needed for the live-view test (.ci/run installs it)")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    run = "itest-watch"
+    team = subprocess.Popen(
+        [
+            *ATEAMS,
+            "run",
+            "--evaluator",
+            "sleep:0.05",
+            "--workers",
+            "2",
+            "--max-evals",
+            "500",
+            "--rounds",
+            "1000",
+            "--population-size",
+            "10",
+            "--listen",
+            endpoint,
+            "--run",
+            run,
+            "--out",
+            str(tmp_path),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    session_name = f"watch{free_port()}"
+    try:
+        with open_session(BusOptions(connect=(endpoint,)), deadline_s=30) as s:
+            stats: list[Stats] = []
+            _sub = s.declare_subscriber(
+                Keys(run).stats, lambda smp: stats.append(decode(smp.payload.to_bytes(), Stats))
+            )
+            wait_for(lambda: stats and stats[-1].evaluations >= 10, 60, "10 evaluations")
+        once = subprocess.run(
+            [*ATEAMS, "watch", "--connect", endpoint, "--run", run, "--once"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert once.returncode == 0, once.stderr
+        out = once.stdout
+        assert f"run {run}" in out and "best " in out and "population (best" in out
+        assert "│  1 │" in out  # the first population row
+        for role in ("store", "worker", "constructor", "ga", "nm", "destroyer"):
+            assert role in out
+        watch_cmd = " ".join([*ATEAMS, "watch", "--connect", endpoint, "--run", run])
+        subprocess.run(
+            [
+                "tmux",
+                "new-session",
+                "-d",
+                "-s",
+                session_name,
+                "-x",
+                "160",
+                "-y",
+                "60",
+                f"{watch_cmd}; echo WATCH-EXIT=$?; sleep 60",
+            ],
+            check=True,
+        )
+
+        def screen() -> str:
+            return subprocess.run(
+                ["tmux", "capture-pane", "-p", "-t", session_name], capture_output=True, text=True
+            ).stdout
+
+        def full_view() -> bool:
+            text = screen()  # one capture, checked whole
+            return all(
+                part in text
+                for part in (
+                    "│  1 │",
+                    " worker      │     2 │",
+                    " ga          │     1 │",
+                    "online",
+                    "improvements of the best",
+                    f"run {run}",
+                )
+            )
+
+        wait_for(full_view, 30, "the population rows and the agents online on the live screen")
+        team.wait(120)
+        wait_for(lambda: "WATCH-EXIT=0" in screen(), 30, "watch to exit 0 when the run ends")
+        assert "stopped: max_evals" in screen()
+    finally:
+        subprocess.run(["tmux", "kill-session", "-t", session_name], capture_output=True)
+        if team.poll() is None:
+            team.kill()
