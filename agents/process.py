@@ -74,6 +74,7 @@ class BusContext:
             session.declare_subscriber(self.keys.evaluated(agent_id), self._on_evaluated),
         ]
         self.token = session.liveliness().declare_token(self.keys.alive(kind, agent_id))
+        self.evaluate([])  # say hello: the store lists every agent that joined, even one that never asks
         self.resync()
 
     # -- bus callbacks -------------------------------------------------------------------

@@ -126,7 +126,7 @@ class StoreService:
             except ParamError as exc:
                 items.append(SubmitItem(error=str(exc)))
         before = self.store.next_job_id
-        accepted = iter(self.store.submit(msg.agent, msg.kind, plans) if plans else [])
+        accepted = iter(self.store.submit(msg.agent, msg.kind, plans))  # registers the agent too
         out = [it if it is not None else next(accepted) for it in items]
         if self.store.next_job_id != before:  # new work: wake idle workers
             self.session.put(self.keys.queued, b"")

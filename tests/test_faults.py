@@ -1,0 +1,250 @@
+"""Faults with real processes on loopback: each test asserts that nothing acknowledged was lost
+and nothing was recorded twice (a job may run again; only one result counts)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from tests.cluster import Cluster
+from tests.helpers import ATEAMS, wait_for
+
+pytestmark = pytest.mark.faults
+
+
+@pytest.fixture
+def cluster(tmp_path: Path, request: pytest.FixtureRequest):
+    c = Cluster(tmp_path, f"fault-{request.node.name[:20]}", lease_s=getattr(request, "param", 30.0))
+    yield c
+    c.close()
+
+
+def test_killed_worker_job_is_leased_again(cluster: Cluster) -> None:
+    keys = cluster.submit(6)
+    a = cluster.start_worker("a", "sleep:2")
+    held = wait_for(lambda: cluster.leased_by(a.pid), 30, "worker a to lease a job")
+    cluster.kill("a")  # kill -9 in the middle of the job
+    cluster.start_worker("b", "sleep:0.2")
+    cluster.wait_all_done(keys, 60)
+    cluster.check_consistent(keys)
+    ((job_id, _),) = held
+    assert cluster.db_rows(f"SELECT attempt FROM jobs WHERE job_id = {job_id}") == [(2,)]
+
+
+@pytest.mark.parametrize("cluster", [2.0], indirect=True)
+def test_hung_worker_lease_runs_out_and_its_late_result_is_a_duplicate(cluster: Cluster) -> None:
+    keys = cluster.submit(4)
+    a = cluster.start_worker("a", "sleep:1.5")
+    ((job_id, key),) = wait_for(lambda: cluster.leased_by(a.pid), 30, "worker a to lease a job")
+    cluster.kill("a", signal.SIGSTOP)  # hung: its TCP link and liveliness stay up
+    cluster.start_worker("b", "sleep:0.2")
+    cluster.wait_all_done(keys, 60)
+    before = cluster.db_rows(f"SELECT evaluation FROM archive WHERE key = '{key}'")
+    cluster.kill("a", signal.SIGCONT)  # wakes, finishes the stale job, hands it in
+    log = cluster.root / "a.log"
+    wait_for(lambda: f"job {job_id} was already done elsewhere" in log.read_text(), 30, "a's stale result")
+    cluster.check_consistent(keys)
+    assert cluster.db_rows(f"SELECT evaluation FROM archive WHERE key = '{key}'") == before
+    assert cluster.procs["a"].poll() is None  # nothing broke for the late worker either
+
+
+def test_store_killed_and_restarted_resumes_everything(cluster: Cluster) -> None:
+    keys = cluster.submit(16)
+    cluster.start_worker("a", "sleep:0.3")
+    cluster.start_worker("b", "sleep:0.3")
+    wait_for(lambda: len(cluster.db_rows("SELECT key FROM archive")) >= 4, 60, "4 results")
+    cluster.kill("store")  # kill -9
+    archived = dict(cluster.db_rows("SELECT key, evaluation FROM archive"))
+    (state,) = cluster.db_rows("SELECT v FROM meta WHERE k = 'state'")
+    seq_before = json.loads(state[0])["seq"]
+    cluster.start_store()
+    cluster.wait_all_done(keys, 90)
+    cluster.check_consistent(keys)
+    after = dict(cluster.db_rows("SELECT key, evaluation FROM archive"))
+    assert all(after[k] == v for k, v in archived.items())  # no acknowledged result lost or changed
+    (state,) = cluster.db_rows("SELECT v FROM meta WHERE k = 'state'")
+    assert json.loads(state[0])["seq"] >= seq_before + (len(keys) - len(archived))
+
+
+def test_router_restart_everyone_reconnects(cluster: Cluster) -> None:
+    keys = cluster.submit(12)
+    cluster.start_worker("a", "sleep:0.3")
+    wait_for(lambda: len(cluster.db_rows("SELECT key FROM archive")) >= 2, 60, "2 results")
+    cluster.kill("router")
+    cluster.start("router", "router", "--listen", cluster.endpoint)
+    cluster.wait_all_done(keys, 90)
+    cluster.check_consistent(keys)
+
+
+def test_ctrl_c_then_resume_continues_the_same_run(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    args = [
+        "run",
+        "--evaluator",
+        "sleep:0.2",
+        "--workers",
+        "2",
+        "--max-evals",
+        "40",
+        "--rounds",
+        "1000",
+        "--population-size",
+        "10",
+        "--out",
+        str(out),
+    ]
+    p = subprocess.Popen([*ATEAMS, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    db = out / "store.sqlite"
+
+    def archived() -> int:
+        import sqlite3
+
+        try:
+            return sqlite3.connect(db).execute("SELECT count(*) FROM archive").fetchone()[0]
+        except sqlite3.Error:
+            return 0
+
+    wait_for(lambda: archived() >= 6, 60, "6 results")
+    p.send_signal(signal.SIGINT)
+    out_text, _ = p.communicate(timeout=60)
+    assert p.returncode == 0, out_text[-1500:]
+    first = json.loads((out / "result.json").read_text())
+    assert first["stop_reason"] == "interrupted"
+    ps = subprocess.run(["pgrep", "-af", f"--run {first['run']}"], capture_output=True, text=True).stdout
+    assert [line for line in ps.splitlines() if "pgrep" not in line] == []
+    import sqlite3
+
+    assert sqlite3.connect(db).execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+    again = subprocess.run(
+        [*ATEAMS, "run", "--resume", "--evaluator", "sleep:0.2", "--workers", "2", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert again.returncode == 0, again.stdout[-1500:] + again.stderr[-1500:]
+    result = json.loads((out / "result.json").read_text())
+    assert result["run"] == first["run"] and result["stop_reason"].startswith("max_evals")
+    assert result["evaluations"] >= 40 and result["evaluations"] >= first["evaluations"]
+    keys = [k for (k,) in sqlite3.connect(db).execute("SELECT key FROM archive")]
+    assert len(keys) == len(set(keys)) == result["evaluations"]
+
+
+def test_each_agent_killed_the_search_goes_on_and_a_restart_rejoins(tmp_path: Path) -> None:
+    """kill -9 every agent kind in turn during a real run; start each again; it is seen online,
+    asks for evaluations, and the run finishes with nothing recorded twice."""
+    import sqlite3
+
+    from population_store.bus import BusOptions, Keys, open_session
+    from tests.helpers import free_port
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    run = "fault-agents"
+    out = tmp_path / "out"
+    team = subprocess.Popen(
+        [
+            *ATEAMS,
+            "run",
+            "--evaluator",
+            "sleep:0.05",
+            "--workers",
+            "2",
+            "--max-evals",
+            "700",
+            "--rounds",
+            "1000",
+            "--population-size",
+            "10",
+            "--listen",
+            endpoint,
+            "--run",
+            run,
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    keys = Keys(run)
+    restarted: list[subprocess.Popen] = []
+    try:
+        with open_session(BusOptions(connect=(endpoint,)), deadline_s=30) as s:
+
+            def online(kind: str) -> list[str]:
+                replies = s.liveliness().get(f"{keys.root}/alive/{kind}/*", timeout=2.0)
+                return [str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok is not None]
+
+            def evaluations() -> int:
+                return (
+                    sqlite3.connect(out / "store.sqlite")
+                    .execute("SELECT count(*) FROM archive")
+                    .fetchone()[0]
+                )
+
+            wait_for(lambda: evaluations() >= 20, 60, "a first population")  # then the GA can go on alone
+            for kind in ("constructor", "ga", "nm", "destroyer"):
+                (ident,) = wait_for(lambda k=kind: online(k), 30, f"{kind} online")
+                pid = int(ident.split("-")[1])
+                subprocess.run(["kill", "-9", str(pid)], check=True)
+                wait_for(lambda k=kind: online(k) == [], 10, f"{kind} gone")
+                n = evaluations()
+                wait_for(lambda n=n: evaluations() > n + 5, 30, f"the search to go on without {kind}")
+                restarted.append(
+                    subprocess.Popen(
+                        [*ATEAMS, "agent", kind, "--connect", endpoint, "--run", run],
+                        stdout=subprocess.DEVNULL,
+                        stderr=subprocess.DEVNULL,
+                    )
+                )
+                wait_for(lambda k=kind: len(online(k)) == 1, 30, f"{kind} back online")
+        team.wait(180)
+        for p in restarted:
+            p.wait(30)
+    finally:
+        for p in [team, *restarted]:
+            if p.poll() is None:
+                p.kill()
+    assert team.returncode == 0
+    result = json.loads((out / "result.json").read_text())
+    assert result["stop_reason"].startswith("max_evals")
+    kinds = [a["kind"] for a in result["agents"].values()]
+    assert sorted(kinds) == sorted(["constructor", "ga", "nm", "destroyer"] * 2)
+    asked = [a for a in result["agents"].values() if a["kind"] in ("ga", "nm")]
+    assert all(a["evaluations_asked"] > 0 for a in asked)
+    db = sqlite3.connect(out / "store.sqlite")
+    keys_ = [k for (k,) in db.execute("SELECT key FROM archive")]
+    assert len(keys_) == len(set(keys_)) == result["evaluations"]
+
+
+def test_garbage_on_every_key_agents_and_workers_listen_on(cluster: Cluster) -> None:
+    """Garbage, other versions and other runs' messages on population, control, queued,
+    evaluated/*: every process logs and drops them, and the work is done."""
+    import msgpack
+
+    keys = cluster.submit(6)
+    cluster.start_worker("a", "sleep:0.2")
+    agent = cluster.start("ga", "agent", "ga", *cluster.bus)
+    k = cluster.keys
+    wait_for(lambda: "joined run" in (cluster.root / "ga.log").read_text(), 30, "the GA agent to join")
+    wait_for(lambda: cluster.leased_by(cluster.procs["a"].pid) or cluster.done_keys(keys), 30, "the worker")
+    junk = [
+        b"\xc1\xc1",
+        msgpack.packb({"v": 7, "run": cluster.run}),
+        msgpack.packb({"v": 1, "run": "other"}),
+        msgpack.packb({"v": 1, "run": cluster.run, "action": "explode", "reason": 1}),
+    ]
+    for _ in range(25):
+        for key in (k.population, k.control, k.queued, k.evaluated("*"), k.stats):
+            for payload in junk:
+                cluster.session.put(key, payload)
+    cluster.wait_all_done(keys, 60)
+    assert (
+        cluster.procs["a"].poll() is None and agent.poll() is None and cluster.procs["store"].poll() is None
+    )
+    cluster.check_consistent(
+        [*keys, *[x for (x,) in cluster.db_rows("SELECT key FROM archive") if x not in keys]]
+    )
+    assert "dropped" in (cluster.root / "ga.log").read_text()
