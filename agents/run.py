@@ -26,6 +26,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def _die_with_parent() -> None:
+    """In the child: SIGTERM when the parent dies, even by kill -9, so no process is left behind."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
 @dataclass
 class Team:
     """The child processes of one run, stopped together."""
@@ -37,6 +45,7 @@ class Team:
         out = open(self.log_dir / f"{name}.log", "ab") if self.log_dir else subprocess.DEVNULL  # noqa: SIM115
         p = subprocess.Popen(
             [sys.executable, "-m", "agents.cli.main", *args],
+            preexec_fn=_die_with_parent,
             stdout=out,
             stderr=subprocess.STDOUT,
             start_new_session=True,

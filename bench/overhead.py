@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import itertools
+import sqlite3
 import statistics
 import sys
 import tempfile
@@ -71,6 +72,20 @@ class Harness:
             if time.monotonic() > end:
                 raise TimeoutError(f"{n} evaluations not reached in {timeout_s} s")
             time.sleep(0.05)
+
+    def db_rows(self, sql: str) -> list[tuple]:
+        db = sqlite3.connect(self.dir / "store.sqlite")
+        try:
+            return db.execute(sql).fetchall()
+        finally:
+            db.close()
+
+    def completion_keys(self) -> list[str]:
+        store = SqliteStore.create_or_open(self.dir / "store.sqlite", None)
+        try:
+            return list(store.archive)
+        finally:
+            store.close()
 
     def completion_times(self) -> list[float]:
         store = SqliteStore.create_or_open(self.dir / "store.sqlite", None)
