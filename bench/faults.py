@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
             [sys.executable, "-m", "pytest", "-q", "-rA", *TESTS], capture_output=True, text=True
         )
         for line in r.stdout.splitlines():
-            m = re.match(r"(PASSED|FAILED) (\S+)", line)
+            m = re.match(r"(PASSED|FAILED) ([^\s\[]+)", line)
             if m and m.group(2) in TESTS:
                 if m.group(1) == "PASSED":
                     passes[m.group(2)] += 1

@@ -1,1 +1,1 @@
-"""deploy package."""
+"""Deployment: zenoh configs, team files and service units (data, not code)."""

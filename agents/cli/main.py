@@ -156,7 +156,9 @@ def _logging(level: str = "INFO") -> None:
 
 @app.command("router")
 def router_cmd(
-    listen: ListenOpt = ["tcp/127.0.0.1:7447"],  # noqa: B006
+    listen: Annotated[
+        list[str], typer.Option("--listen", help="endpoint(s) (default tcp/127.0.0.1:7447, or the config's)")
+    ] = [],  # noqa: B006
     connect: ConnectOpt = [],  # noqa: B006
     config: ConfigOpt = None,
 ) -> None:
@@ -345,6 +347,45 @@ def watch_cmd(
     except (ConnectionError, TimeoutError) as exc:
         raise fail(f"cannot watch run {run}: {exc}") from None
     raise typer.Exit(code)
+
+
+@app.command("launch")
+def launch_cmd(
+    team_file: Annotated[Path, typer.Argument(help="a team file, e.g. deploy/local.toml")],
+    logs: Annotated[Path | None, typer.Option(help="write each process's log here")] = None,
+) -> None:
+    """Start the processes a team file names for this machine, restart any that crash, stop all on Ctrl-C.
+
+    Example: ateams launch deploy/local.toml --logs out/logs
+    """
+    from agents.launch import Launcher
+    from agents.teamfile import TeamFileError, load_team_file
+
+    try:
+        team = load_team_file(team_file)
+    except TeamFileError as exc:
+        raise fail(str(exc)) from None
+    raise typer.Exit(Launcher(team, logs).run())
+
+
+@app.command("certs")
+def certs_cmd(
+    out: Annotated[Path, typer.Argument(help="where to write the files")],
+    host: Annotated[list[str], typer.Option(help="DNS name(s) of the router")] = ["localhost"],  # noqa: B006
+    ip: Annotated[list[str], typer.Option(help="IP address(es) of the router")] = ["127.0.0.1"],  # noqa: B006
+    user: str = "ateams",
+    password: Annotated[str | None, typer.Option(help="default: a random one")] = None,
+) -> None:
+    """Make a test CA, a router certificate and a user/password file (for TLS and authentication).
+
+    Example: ateams certs deploy/certs --host hub.example.org --ip 192.0.2.10
+    """
+    from agents.certs import make_certs
+
+    files = make_certs(out, host, ip, user, password)
+    for label in ("ca", "certificate", "private_key", "users"):
+        print(f"{label}: {files[label]}")
+    print(f"user {user!r}, password {str(files['password'])!r} (also in {files['users']})")
 
 
 @app.command("report")

@@ -1,0 +1,174 @@
+"""``ateams launch``: start a team file's processes, supervise them, stop them all together.
+
+A process that exits with 0 is done (the run stopped); one that crashes or is killed is
+started again after a back-off that doubles up to a cap (and resets once it has run for a
+minute). The launcher leaves when every process is done, or on Ctrl-C / SIGTERM.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+from agents.run import _die_with_parent
+from agents.teamfile import TeamFile
+
+HEALTHY_S = 60.0
+
+
+@dataclass
+class Supervised:
+    name: str
+    args: list[str]
+    proc: subprocess.Popen | None = None
+    restarts: int = 0
+    done: bool = False
+    next_start: float = 0.0
+    backoff: float = 0.0
+    started_at: float = field(default=0.0)
+
+
+def process_specs(team: TeamFile) -> list[Supervised]:
+    """The commands of a team file, router and store first."""
+    bus = ["--run", team.run.id]
+    if team.bus.config:
+        bus += ["--config", str(team.bus.config)]
+    else:
+        for ep in team.bus.connect:
+            bus += ["--connect", ep]
+    specs = []
+    if team.router:
+        args = ["router"]
+        args += ["--config", str(team.router.config)] if team.router.config else []
+        for ep in team.router.listen if not team.router.config else []:
+            args += ["--listen", ep]
+        for ep in team.router.connect:
+            args += ["--connect", ep]
+        specs.append(Supervised("router", args))
+    if team.store:
+        r = team.run
+        args = [
+            "store",
+            "--db",
+            str(team.store.db),
+            *bus,
+            "--scenario",
+            r.scenario,
+            "--population-size",
+            str(r.population_size),
+            "--rounds",
+            str(r.rounds),
+            "--seed",
+            str(r.seed),
+        ]
+        for flag, value in (
+            ("--max-evals", r.max_evals),
+            ("--max-minutes", r.max_minutes),
+            ("--time-limit", r.time_limit),
+            ("--budget", r.budget),
+        ):
+            if value is not None:
+                args += [flag, str(value)]
+        specs.append(Supervised("store", args))
+    for kind in ("constructor", "ga", "nm", "destroyer"):
+        for i in range(getattr(team.agents, kind)):
+            specs.append(Supervised(f"{kind}{i}", ["agent", kind, *bus]))
+    for i in range(team.worker_count):
+        specs.append(Supervised(f"worker{i}", ["worker", "--evaluator", team.evaluator, *bus]))
+    return specs
+
+
+class Launcher:
+    def __init__(self, team: TeamFile, log_dir: Path | None = None, out: TextIO = sys.stdout) -> None:
+        self.team, self.log_dir, self.out = team, log_dir, out
+        self.specs = process_specs(team)
+
+    def _start(self, s: Supervised) -> None:
+        log = open(self.log_dir / f"{s.name}.log", "ab") if self.log_dir else subprocess.DEVNULL  # noqa: SIM115
+        s.proc = subprocess.Popen(
+            [sys.executable, "-m", "agents.cli.main", *s.args],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            preexec_fn=_die_with_parent,
+        )
+        s.started_at = time.monotonic()
+        self._say(f"started {s.name} (pid {s.proc.pid}){f', restart {s.restarts}' if s.restarts else ''}")
+
+    def _say(self, msg: str) -> None:
+        print(f"[launch {time.strftime('%H:%M:%S')}] {msg}", file=self.out, flush=True)
+
+    def status(self) -> str:
+        rows = [f"{'process':<14} {'pid':>7} {'state':<10} restarts"]
+        for s in self.specs:
+            state = "done" if s.done else "running" if s.proc and s.proc.poll() is None else "waiting"
+            rows.append(f"{s.name:<14} {s.proc.pid if s.proc else '-':>7} {state:<10} {s.restarts}")
+        return "\n".join(rows)
+
+    def run(self, poll_s: float = 0.2) -> int:
+        signal.signal(signal.SIGTERM, _interrupt)
+        if self.log_dir:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            for s in self.specs:
+                self._start(s)
+            self._say("running:\n" + self.status())
+            sup = self.team.supervise
+            while True:
+                now = time.monotonic()
+                for s in self.specs:
+                    if s.done:
+                        continue
+                    if s.proc is None:
+                        if now >= s.next_start:
+                            self._start(s)
+                        continue
+                    code = s.proc.poll()
+                    if code is None:
+                        continue
+                    if code == 0:
+                        s.done = True
+                        self._say(f"{s.name} finished")
+                        continue
+                    if not sup.restart:
+                        s.done = True
+                        self._say(f"{s.name} exited with {code}; not restarted (supervise.restart = false)")
+                        continue
+                    healthy = now - s.started_at >= HEALTHY_S
+                    s.backoff = (
+                        sup.backoff_s if healthy or not s.backoff else min(s.backoff * 2, sup.max_backoff_s)
+                    )
+                    s.restarts += 1
+                    s.proc, s.next_start = None, now + s.backoff
+                    self._say(f"{s.name} exited with {code}; restarting in {s.backoff:g} s")
+                others = [s for s in self.specs if s.name != "router"]
+                if others and all(s.done for s in others):
+                    self._say("every process is done")
+                    return 0
+                time.sleep(poll_s)
+        except KeyboardInterrupt:
+            self._say("stopping every process")
+            return 0
+        finally:
+            self.stop()
+
+    def stop(self, grace_s: float = 10.0) -> None:
+        live = [s.proc for s in self.specs if s.proc is not None and s.proc.poll() is None]
+        for p in live:
+            p.send_signal(signal.SIGTERM)
+        end = time.monotonic() + grace_s
+        for p in live:
+            try:
+                p.wait(max(0.1, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def _interrupt(*_: object) -> None:
+    raise KeyboardInterrupt

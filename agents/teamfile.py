@@ -1,0 +1,101 @@
+"""Team files: which processes to start on this machine, and how (TOML, validated)."""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class BusSection(_Section):
+    """How this file's processes reach the bus: endpoints, or a zenoh config file (TLS, auth)."""
+
+    connect: list[str] = ["tcp/127.0.0.1:7447"]
+    config: Path | None = None
+
+
+class RouterSection(_Section):
+    """A router on this machine; ``connect`` joins it to another machine's router."""
+
+    listen: list[str] = ["tcp/127.0.0.1:7447"]
+    connect: list[str] = []
+    config: Path | None = None
+
+
+class StoreSection(_Section):
+    db: Path
+
+
+class RunSection(_Section):
+    id: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
+    scenario: str = "scenario1"
+    population_size: int = Field(30, ge=2)
+    rounds: int = Field(5, ge=1)
+    max_evals: int | None = Field(None, ge=1)
+    max_minutes: float | None = Field(None, gt=0)
+    seed: int = 0
+    time_limit: float | None = Field(None, gt=0)
+    budget: int | None = Field(None, ge=1)
+
+
+class AgentsSection(_Section):
+    constructor: int = Field(0, ge=0, le=16)
+    ga: int = Field(0, ge=0, le=16)
+    nm: int = Field(0, ge=0, le=16)
+    destroyer: int = Field(0, ge=0, le=16)
+
+
+class SuperviseSection(_Section):
+    restart: bool = True
+    backoff_s: float = Field(1.0, gt=0)
+    max_backoff_s: float = Field(30.0, gt=0)
+
+
+class TeamFile(_Section):
+    """One machine's share of a team. Relative paths are relative to the current directory."""
+
+    bus: BusSection = BusSection()
+    router: RouterSection | None = None
+    store: StoreSection | None = None
+    run: RunSection
+    agents: AgentsSection = AgentsSection()
+    workers: int | Literal["cores"] = 0
+    evaluator: str = "inner"
+    supervise: SuperviseSection = SuperviseSection()
+
+    @field_validator("workers")
+    @classmethod
+    def _workers(cls, v: int | str) -> int | str:
+        if isinstance(v, int) and not 0 <= v <= 256:
+            raise ValueError(f'workers must be 0-256 or "cores", got {v}')
+        return v
+
+    @property
+    def worker_count(self) -> int:
+        return (os.cpu_count() or 1) if self.workers == "cores" else int(self.workers)
+
+
+class TeamFileError(ValueError):
+    """A team file that cannot be used; one line naming the field."""
+
+
+def load_team_file(path: Path) -> TeamFile:
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise TeamFileError(f"team file {str(path)!r} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise TeamFileError(f"{path}: not valid TOML: {exc}") from None
+    try:
+        return TeamFile.model_validate(raw)
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        loc = ".".join(str(p) for p in e["loc"])
+        raise TeamFileError(f"{path}: field {loc}: {e['msg'].removeprefix('Value error, ')}") from None

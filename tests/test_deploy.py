@@ -1,0 +1,226 @@
+"""Deployment: TLS with authentication, team files on stand-in machines, the launcher."""
+
+from __future__ import annotations
+
+import json
+import signal
+import sqlite3
+import subprocess
+from pathlib import Path
+
+import zenoh
+
+from tests.helpers import ATEAMS, free_port, wait_for
+
+
+def _json5(path: Path, data: dict) -> Path:
+    path.write_text(json.dumps(data, indent=2))  # JSON is JSON5
+    return path
+
+
+def _tls_configs(tmp: Path, port: int, password: str) -> tuple[Path, Path, Path]:
+    certs = tmp / "certs"
+    r = subprocess.run([*ATEAMS, "certs", str(certs), "--password", password], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    router = _json5(
+        tmp / "router.json5",
+        {
+            "mode": "router",
+            "listen": {"endpoints": [f"tls/localhost:{port}"]},
+            "scouting": {"multicast": {"enabled": False}},
+            "transport": {
+                "link": {
+                    "tls": {
+                        "listen_private_key": str(certs / "server.key"),
+                        "listen_certificate": str(certs / "server.pem"),
+                    }
+                },
+                "auth": {"usrpwd": {"dictionary_file": str(certs / "users.txt")}},
+            },
+        },
+    )
+    client = _json5(
+        tmp / "client.json5",
+        {
+            "mode": "client",
+            "connect": {"endpoints": [f"tls/localhost:{port}"]},
+            "listen": {"endpoints": []},
+            "scouting": {"multicast": {"enabled": False}},
+            "transport": {
+                "link": {"tls": {"root_ca_certificate": str(certs / "ca.pem")}},
+                "auth": {"usrpwd": {"user": "ateams", "password": password}},
+            },
+        },
+    )
+    return router, client, certs
+
+
+def _connects(client_conf: Path, **override: object) -> bool:
+    conf = zenoh.Config.from_file(str(client_conf))
+    for key, value in override.items():
+        conf.insert_json5(key.replace("__", "/"), json.dumps(value))
+    try:
+        with zenoh.open(conf):
+            return True
+    except zenoh.ZError:
+        return False
+
+
+def test_secured_router_refuses_strangers_and_a_run_completes_over_tls(tmp_path: Path) -> None:
+    port = free_port()
+    router_conf, client_conf, _ = _tls_configs(tmp_path, port, "right-pass")
+    team = tmp_path / "team.toml"
+    team.write_text(f"""
+workers = 2
+evaluator = "sleep:0.05"
+[bus]
+config = "{client_conf}"
+[router]
+config = "{router_conf}"
+[store]
+db = "{tmp_path / "tls.sqlite"}"
+[run]
+id = "itest-tls"
+population_size = 8
+max_evals = 40
+[agents]
+constructor = 1
+ga = 1
+destroyer = 1
+""")
+    launch = subprocess.Popen(
+        [*ATEAMS, "launch", str(team), "--logs", str(tmp_path / "logs")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        wait_for(lambda: _connects(client_conf), 30, "the TLS router to accept the right credentials")
+        assert not _connects(client_conf, transport__auth__usrpwd__password="wrong")
+        assert not _connects(client_conf, transport__auth__usrpwd={})
+        assert not _connects(client_conf, transport__link__tls={})  # no CA: the server is not trusted
+        assert not _connects(client_conf, connect__endpoints=[f"tcp/127.0.0.1:{port}"])  # plain TCP
+        out, _ = launch.communicate(timeout=180)
+    finally:
+        if launch.poll() is None:
+            launch.send_signal(signal.SIGINT)
+            launch.wait(30)
+    assert launch.returncode == 0, out[-2000:]
+    assert "every process is done" in out
+    db = sqlite3.connect(tmp_path / "tls.sqlite")
+    assert db.execute("SELECT count(*) FROM archive").fetchone()[0] >= 40
+    kinds = {k for (k,) in db.execute("SELECT kind FROM agents")}
+    assert {"constructor", "ga", "destroyer"} <= kinds
+
+
+def test_split_team_on_stand_in_machines(tmp_path: Path) -> None:
+    """Hub on 127.0.0.2; a worker machine and an improver machine behind a router on 127.0.0.3."""
+    hub_ep, edge_ep = f"tcp/127.0.0.2:{free_port()}", f"tcp/127.0.0.3:{free_port()}"
+    files = {
+        "hub": f"""
+[bus]
+connect = ["{hub_ep}"]
+[router]
+listen = ["{hub_ep}"]
+[store]
+db = "{tmp_path / "hub.sqlite"}"
+[run]
+id = "itest-split"
+population_size = 8
+max_evals = 120
+[agents]
+constructor = 1
+ga = 1
+destroyer = 1
+""",
+        "workers": f"""
+workers = 2
+evaluator = "sleep:0.05"
+[bus]
+connect = ["{edge_ep}"]
+[router]
+listen = ["{edge_ep}"]
+connect = ["{hub_ep}"]
+[run]
+id = "itest-split"
+""",
+        "improvers": f"""
+[bus]
+connect = ["{edge_ep}"]
+[run]
+id = "itest-split"
+[agents]
+nm = 1
+""",
+    }
+    procs = {}
+    try:
+        for name, text in files.items():
+            (tmp_path / f"{name}.toml").write_text(text)
+            procs[name] = subprocess.Popen(
+                [*ATEAMS, "launch", str(tmp_path / f"{name}.toml")],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+            )
+        outs = {name: p.communicate(timeout=240)[0] for name, p in procs.items()}
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                p.wait(30)
+    for name, p in procs.items():
+        assert p.returncode == 0, f"{name}: {outs[name][-1500:]}"
+    db = sqlite3.connect(tmp_path / "hub.sqlite")
+    assert db.execute("SELECT count(*) FROM archive").fetchone()[0] >= 120
+    nm_asked = db.execute("SELECT sum(asked) FROM agents WHERE kind = 'nm'").fetchone()[0]
+    assert nm_asked and nm_asked > 0  # the improver machine's agent took part
+
+
+def test_launcher_restarts_a_killed_worker_and_leaves_nothing_behind(tmp_path: Path) -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    run = "itest-launch"
+    team = tmp_path / "team.toml"
+    team.write_text(f"""
+workers = 1
+evaluator = "sleep:0.1"
+[bus]
+connect = ["{ep}"]
+[router]
+listen = ["{ep}"]
+[store]
+db = "{tmp_path / "l.sqlite"}"
+[run]
+id = "{run}"
+population_size = 8
+[agents]
+constructor = 1
+ga = 1
+[supervise]
+backoff_s = 0.2
+""")
+    log = tmp_path / "launch.log"
+    launch = subprocess.Popen([*ATEAMS, "launch", str(team)], stdout=open(log, "w"), stderr=subprocess.STDOUT)  # noqa: SIM115
+    try:
+        first = wait_for(lambda: _pids(f"worker --evaluator sleep:0.1 --run {run}"), 30, "the worker")
+        subprocess.run(["kill", "-9", str(first[0])], check=True)
+        wait_for(
+            lambda: "worker0 exited with -9; restarting" in log.read_text(), 30, "the launcher to notice"
+        )
+        second = wait_for(
+            lambda: [p for p in _pids(f"worker --evaluator sleep:0.1 --run {run}") if p != first[0]],
+            30,
+            "a new worker",
+        )
+        assert second and "started worker0" in log.read_text() and "restart 1" in log.read_text()
+        launch.send_signal(signal.SIGINT)
+        assert launch.wait(30) == 0
+    finally:
+        if launch.poll() is None:
+            launch.kill()
+    assert _pids(f"--run {run}") == [] and _pids(f"router --listen {ep}") == []
+
+
+def _pids(pattern: str) -> list[int]:
+    out = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True).stdout
+    return [int(p) for p in out.split()]
