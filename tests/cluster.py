@@ -87,8 +87,14 @@ class Cluster:
     def check_consistent(self, keys: list[str]) -> None:
         """Nothing lost and nothing recorded twice: one archive row and one done job per key."""
         assert self.db_rows("PRAGMA integrity_check") == [("ok",)]
-        archived = [k for (k,) in self.db_rows("SELECT key FROM archive")]
-        done = [k for (k,) in self.db_rows("SELECT key FROM jobs WHERE status = 'done'")]
+        db = sqlite3.connect(self.db, isolation_level=None)
+        try:  # one read transaction: a consistent snapshot while the team may still be working
+            db.execute("BEGIN")
+            archived = [k for (k,) in db.execute("SELECT key FROM archive")]
+            done = [k for (k,) in db.execute("SELECT key FROM jobs WHERE status = 'done'")]
+            db.execute("COMMIT")
+        finally:
+            db.close()
         assert len(archived) == len(set(archived)), "a result recorded twice"
         assert sorted(archived) == sorted(done) == sorted(set(keys)), "a job or result lost"
 

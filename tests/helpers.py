@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import socket
+import subprocess
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import TypeVar
 
 T = TypeVar("T")
@@ -28,3 +30,27 @@ def wait_for(cond: Callable[[], T], timeout_s: float, what: str, every_s: float 
         if time.monotonic() > end:
             raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
         time.sleep(every_s)
+
+
+def start_sleep_run(endpoint: str, run: str, out: Path, max_evals: int, **popen) -> subprocess.Popen:
+    """`ateams run` with the sleep stand-in evaluator on a known endpoint: a real team, fast."""
+    args = [
+        "run",
+        "--evaluator",
+        "sleep:0.05",
+        "--workers",
+        "2",
+        "--max-evals",
+        str(max_evals),
+        "--rounds",
+        "1000",
+        "--population-size",
+        "10",
+        "--listen",
+        endpoint,
+        "--run",
+        run,
+        "--out",
+        str(out),
+    ]
+    return subprocess.Popen([*ATEAMS, *args], **popen)

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from tests.cluster import Cluster
-from tests.helpers import ATEAMS, wait_for
+from tests.helpers import ATEAMS, free_port, start_sleep_run, wait_for
 
 pytestmark = pytest.mark.faults
 
@@ -139,35 +139,11 @@ def test_each_agent_killed_the_search_goes_on_and_a_restart_rejoins(tmp_path: Pa
     import sqlite3
 
     from population_store.bus import BusOptions, Keys, open_session
-    from tests.helpers import free_port
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     run = "fault-agents"
     out = tmp_path / "out"
-    team = subprocess.Popen(
-        [
-            *ATEAMS,
-            "run",
-            "--evaluator",
-            "sleep:0.05",
-            "--workers",
-            "2",
-            "--max-evals",
-            "700",
-            "--rounds",
-            "1000",
-            "--population-size",
-            "10",
-            "--listen",
-            endpoint,
-            "--run",
-            run,
-            "--out",
-            str(out),
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+    team = start_sleep_run(endpoint, run, out, 700, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     keys = Keys(run)
     restarted: list[subprocess.Popen] = []
     try:
@@ -244,7 +220,8 @@ def test_garbage_on_every_key_agents_and_workers_listen_on(cluster: Cluster) -> 
     assert (
         cluster.procs["a"].poll() is None and agent.poll() is None and cluster.procs["store"].poll() is None
     )
-    cluster.check_consistent(
-        [*keys, *[x for (x,) in cluster.db_rows("SELECT key FROM archive") if x not in keys]]
-    )
+    cluster.kill("ga", signal.SIGTERM)  # quiesce the GA's own proposals before the final check
+    extra = [x for (x,) in cluster.db_rows("SELECT key FROM jobs") if x not in keys]
+    cluster.wait_all_done([*keys, *extra], 60)
+    cluster.check_consistent([*keys, *extra])
     assert "dropped" in (cluster.root / "ga.log").read_text()

@@ -20,7 +20,7 @@ from population_store.protocol import (
     decode,
 )
 from population_store.ranking import member_rank
-from tests.helpers import ATEAMS, free_port, wait_for
+from tests.helpers import ATEAMS, free_port, start_sleep_run, wait_for
 
 
 def _leftovers(run: str) -> list[str]:
@@ -98,30 +98,8 @@ def test_attach_an_improver_and_join_late(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{port}"
     run = "itest-attach"
     keys = Keys(run)
-    team = subprocess.Popen(
-        [
-            *ATEAMS,
-            "run",
-            "--evaluator",
-            "sleep:0.05",
-            "--workers",
-            "2",
-            "--max-evals",
-            "250",
-            "--rounds",
-            "1000",
-            "--population-size",
-            "10",
-            "--listen",
-            endpoint,
-            "--run",
-            run,
-            "--out",
-            str(tmp_path),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
+    team = start_sleep_run(
+        endpoint, run, tmp_path, 250, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     )
     extra = None
     try:

@@ -10,7 +10,7 @@ import pytest
 
 from population_store.bus import BusOptions, Keys, open_session
 from population_store.protocol import Stats, decode
-from tests.helpers import ATEAMS, free_port, wait_for
+from tests.helpers import ATEAMS, free_port, start_sleep_run, wait_for
 
 
 def test_watch_once_and_live(tmp_path: Path) -> None:
@@ -18,30 +18,7 @@ def test_watch_once_and_live(tmp_path: Path) -> None:
         pytest.fail("tmux is needed for the live-view test (.ci/run installs it)")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     run = "itest-watch"
-    team = subprocess.Popen(
-        [
-            *ATEAMS,
-            "run",
-            "--evaluator",
-            "sleep:0.05",
-            "--workers",
-            "2",
-            "--max-evals",
-            "500",
-            "--rounds",
-            "1000",
-            "--population-size",
-            "10",
-            "--listen",
-            endpoint,
-            "--run",
-            run,
-            "--out",
-            str(tmp_path),
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+    team = start_sleep_run(endpoint, run, tmp_path, 500, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     session_name = f"watch{free_port()}"
     try:
         with open_session(BusOptions(connect=(endpoint,)), deadline_s=30) as s:
