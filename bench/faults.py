@@ -35,8 +35,8 @@ TESTS = {
         "garbage, wrong version, foreign run on population, control, queued, evaluated/*, stats (100 each)"
     ),
     T + "test_store_rejects_bad_messages_and_keeps_serving": (
-        "garbage, wrong version, foreign run, > 1 MiB on submit, jobs, complete, remove, population; "
-        "NaN and out-of-range plans"
+        "garbage, wrong version, foreign run, > 1 MiB, 200 random byte strings and maps on each of "
+        "submit, jobs, complete, remove, population, results; NaN and out-of-range plans"
     ),
     P + "test_fuzzed_bytes_only_ever_raise_protocol_error": "hypothesis: 300 random byte strings",
     P + "test_fuzzed_maps_only_ever_raise_protocol_error": "hypothesis: 300 random maps",

@@ -142,6 +142,8 @@ def test_attach_an_improver_and_join_late(tmp_path: Path) -> None:
 def test_store_rejects_bad_messages_and_keeps_serving(tmp_path: Path) -> None:
     """Garbage, another version, another run, oversize and out-of-range plans: each gets an
     error reply (or a per-candidate error), and the store goes on answering."""
+    import random
+
     import msgpack
 
     from agents.run import Team
@@ -169,8 +171,13 @@ def test_store_rejects_bad_messages_and_keeps_serving(tmp_path: Path) -> None:
                 encode(good.model_copy(update={"run": "someone-else"})),
                 b"\x00" * ((1 << 20) + 10),
             ]
-            for key in (keys.submit, keys.jobs, keys.complete, keys.remove, keys.population):
-                for payload in bad:
+            rng = random.Random(7)
+            fuzz = [rng.randbytes(rng.randrange(0, 300)) for _ in range(100)]
+            fuzz += [
+                msgpack.packb({"v": 1, "run": run, rng.choice("abcxyz"): rng.random()}) for _ in range(100)
+            ]
+            for key in (keys.submit, keys.jobs, keys.complete, keys.remove, keys.population, keys.results):
+                for payload in bad + fuzz:  # 204 per key
                     replies = list(s.get(key, payload=payload, timeout=5.0))
                     assert len(replies) == 1 and replies[0].err is not None, key
             nan = SubmitRequest(
