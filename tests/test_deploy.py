@@ -83,6 +83,7 @@ db = "{tmp_path / "tls.sqlite"}"
 id = "itest-tls"
 population_size = 8
 max_evals = 40
+rounds = 1000
 [agents]
 constructor = 1
 ga = 1
@@ -108,6 +109,7 @@ destroyer = 1
     assert launch.returncode == 0, out[-2000:]
     assert "every process is done" in out
     db = sqlite3.connect(tmp_path / "tls.sqlite")
+    assert _stop_reason(db).startswith("max_evals")
     assert db.execute("SELECT count(*) FROM archive").fetchone()[0] >= 40
     kinds = {k for (k,) in db.execute("SELECT kind FROM agents")}
     assert {"constructor", "ga", "destroyer"} <= kinds
@@ -128,6 +130,7 @@ db = "{tmp_path / "hub.sqlite"}"
 id = "itest-split"
 population_size = 8
 max_evals = 120
+rounds = 1000
 [agents]
 constructor = 1
 ga = 1
@@ -172,6 +175,7 @@ nm = 1
     for name, p in procs.items():
         assert p.returncode == 0, f"{name}: {outs[name][-1500:]}"
     db = sqlite3.connect(tmp_path / "hub.sqlite")
+    assert _stop_reason(db).startswith("max_evals")
     assert db.execute("SELECT count(*) FROM archive").fetchone()[0] >= 120
     nm_asked = db.execute("SELECT sum(asked) FROM agents WHERE kind = 'nm'").fetchone()[0]
     assert nm_asked and nm_asked > 0  # the improver machine's agent took part
@@ -224,3 +228,8 @@ backoff_s = 0.2
 def _pids(pattern: str) -> list[int]:
     out = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True).stdout
     return [int(p) for p in out.split()]
+
+
+def _stop_reason(db: sqlite3.Connection) -> str:
+    (state,) = db.execute("SELECT v FROM meta WHERE k = 'state'").fetchone()
+    return json.loads(state)["stop_reason"] or ""
