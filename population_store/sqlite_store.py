@@ -29,6 +29,10 @@ CREATE TABLE IF NOT EXISTS history (i INTEGER PRIMARY KEY AUTOINCREMENT, entry T
 
 class SqliteStore(MemoryStore):
     def __init__(self, path: str | Path, config: RunConfig, now: float | None = None) -> None:
+        """Create a new run; a database that already holds one is never overwritten."""
+        existing = self.read_config(path) if Path(path).exists() and Path(path).stat().st_size else None
+        if existing is not None:
+            raise FileExistsError(f"{path} already holds run {existing.run!r}; resume it or use another file")
         super().__init__(config, now)
         self.path = str(path)
         self.db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)

@@ -89,3 +89,13 @@ def test_every_command_has_help_with_an_example() -> None:
     for cmd in (["evaluate"], ["scenarios"], ["scenarios", "show"]):
         r = run(*cmd, "--help")
         assert r.returncode == 0 and "Example: ateams" in r.stdout, cmd
+
+
+def test_run_refuses_to_overwrite_a_recorded_run(tmp_path: Path) -> None:
+    from population_store.protocol import RunConfig
+    from population_store.sqlite_store import SqliteStore
+
+    SqliteStore(tmp_path / "store.sqlite", RunConfig(run="old", scenario={"name": "x"})).close()
+    r = run("run", "--out", str(tmp_path))
+    assert r.returncode == 2 and "already holds a run: continue it with --resume" in r.stderr
+    assert SqliteStore.read_config(tmp_path / "store.sqlite").run == "old"

@@ -29,13 +29,14 @@ def _ev(key: str, obj: float, feasible: bool = True, dropped: int = 0) -> dict:
 
 @pytest.fixture(params=["memory", "sqlite"])
 def make(request, tmp_path: Path):
+    made = []
+
     def factory(**kw) -> MemoryStore:
         cfg = _config(**kw)
-        return (
-            MemoryStore(cfg, now=0.0)
-            if request.param == "memory"
-            else SqliteStore(tmp_path / "s.db", cfg, now=0.0)
-        )
+        made.append(cfg)
+        if request.param == "memory":
+            return MemoryStore(cfg, now=0.0)
+        return SqliteStore(tmp_path / f"s{len(made)}.db", cfg, now=0.0)
 
     return factory
 
@@ -145,3 +146,10 @@ def test_sqlite_resumes_the_run(tmp_path: Path) -> None:
 def test_sqlite_open_without_a_run_is_an_error(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="no run recorded"):
         SqliteStore.create_or_open(tmp_path / "none.db", None)
+
+
+def test_sqlite_never_overwrites_a_recorded_run(tmp_path: Path) -> None:
+    db = tmp_path / "run.db"
+    SqliteStore(db, _config()).close()
+    with pytest.raises(FileExistsError, match="already holds run 'r1'"):
+        SqliteStore(db, _config())

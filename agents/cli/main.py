@@ -302,6 +302,11 @@ def run_cmd(
             raise fail(f"--resume: no run recorded in {out / 'store.sqlite'}")
         cfg = recorded
     else:
+        if (out / "store.sqlite").exists():
+            raise fail(
+                f"{out / 'store.sqlite'} already holds a run: continue it with --resume, "
+                "or choose another --out"
+            )
         cfg = _run_config(
             run or f"r{uuid.uuid4().hex[:8]}",
             scenario,
