@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from agents.run import _die_with_parent
+from agents.run import die_with_parent
 from agents.teamfile import TeamFile
 
 HEALTHY_S = 60.0
@@ -95,7 +95,7 @@ class Launcher:
             stdout=log,
             stderr=subprocess.STDOUT,
             start_new_session=True,
-            preexec_fn=_die_with_parent,
+            preexec_fn=die_with_parent,
         )
         s.started_at = time.monotonic()
         self._say(f"started {s.name} (pid {s.proc.pid}){f', restart {s.restarts}' if s.restarts else ''}")

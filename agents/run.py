@@ -26,7 +26,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """In the child: SIGTERM when the parent dies, even by kill -9, so no process is left behind."""
     if sys.platform.startswith("linux"):
         import ctypes
@@ -45,7 +45,7 @@ class Team:
         out = open(self.log_dir / f"{name}.log", "ab") if self.log_dir else subprocess.DEVNULL  # noqa: SIM115
         p = subprocess.Popen(
             [sys.executable, "-m", "agents.cli.main", *args],
-            preexec_fn=_die_with_parent,
+            preexec_fn=die_with_parent,
             stdout=out,
             stderr=subprocess.STDOUT,
             start_new_session=True,
