@@ -49,6 +49,12 @@ def make_evaluator(spec: str, scenario_dict: dict) -> Evaluator:
             }
 
         return fake
+    if spec == "raise":  # for tests: an evaluator that always fails
+
+        def broken(key: str, params: list[float]) -> dict:
+            raise RuntimeError("this evaluator always fails")
+
+        return broken
     if spec != "inner":
         raise ValueError(f"unknown evaluator {spec!r}: use inner or sleep:SECONDS")
     from inner_solver import evaluate  # imported lazily: a sleeping worker stays small
@@ -60,6 +66,29 @@ def make_evaluator(spec: str, scenario_dict: dict) -> Evaluator:
         return evaluate(scenario, params).model_dump(mode="json")
 
     return real
+
+
+FAILED_RANK = 10**6  # a failed evaluation ranks after every real one
+
+
+def evaluate_safely(evaluate: Evaluator, key: str, params: list[float]) -> dict:
+    """An evaluation that raises becomes an infeasible result with the reason, recorded once,
+    instead of killing the worker (and, job after job, every worker)."""
+    try:
+        return evaluate(key, params)
+    except Exception as exc:
+        log.exception("evaluation of %s failed", key)
+        return {
+            "key": key,
+            "params": params,
+            "feasible": False,
+            "objective_min": float(FAILED_RANK),
+            "total_time_min": float(FAILED_RANK),
+            "dropped": [],
+            "ugv_energy_over_mj": float(FAILED_RANK),
+            "reasons": [f"evaluation failed: {type(exc).__name__}: {exc}"],
+            "failed": True,
+        }
 
 
 def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: str | None = None) -> int:
@@ -101,7 +130,7 @@ def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: 
                 idle = min(1.0, idle * 2)
                 continue
             idle = 0.02
-            result = evaluate(job.key, job.params)
+            result = evaluate_safely(evaluate, job.key, job.params)
             req = CompleteRequest(
                 run=run, worker=worker_id, job_id=job.job_id, key=job.key, evaluation=result, lease_next=True
             )

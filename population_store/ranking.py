@@ -6,6 +6,7 @@ from inner_solver.evaluation import rank_tuple
 from population_store.protocol import Member
 
 IMPROVEMENT_MIN = 0.01
+FAILED_DROPPED = 10**6  # an evaluation that failed ranks after every infeasible plan
 
 
 def member_rank(m: Member) -> tuple:
@@ -36,7 +37,7 @@ def member_from_evaluation(ev: dict, agent: str, created_s: float, eval_index: i
         feasible=bool(ev["feasible"]),
         objective_min=float(ev["objective_min"]),
         total_time_min=float(ev["total_time_min"]),
-        dropped=len(ev["dropped"]),
+        dropped=FAILED_DROPPED if ev.get("failed") else len(ev["dropped"]),
         ugv_over_mj=float(ev.get("ugv_energy_over_mj", 0.0)),
         agent=agent,
         created_s=created_s,

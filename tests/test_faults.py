@@ -225,3 +225,16 @@ def test_garbage_on_every_key_agents_and_workers_listen_on(cluster: Cluster) -> 
     cluster.wait_all_done([*keys, *extra], 60)
     cluster.check_consistent([*keys, *extra])
     assert "dropped" in (cluster.root / "ga.log").read_text()
+
+
+def test_an_evaluation_that_raises_is_recorded_infeasible_and_the_worker_lives(cluster: Cluster) -> None:
+    """A solver crash must not kill workers one job after another: the plan is recorded once,
+    infeasible with the reason, and the worker goes on."""
+    keys = cluster.submit(3)
+    cluster.start_worker("a", "raise")
+    cluster.wait_all_done(keys, 60)
+    cluster.check_consistent(keys)
+    rows = cluster.db_rows("SELECT evaluation FROM archive")
+    assert all(json.loads(e)["reasons"][0].startswith("evaluation failed: RuntimeError") for (e,) in rows)
+    assert all(json.loads(m)["dropped"] == 10**6 for (m,) in cluster.db_rows("SELECT member FROM archive"))
+    assert cluster.procs["a"].poll() is None

@@ -324,7 +324,9 @@ def run_cmd(
         f"stopped: {result['stop_reason']} after {result['evaluations']} evaluations, "
         f"{result['wall_time_s']:.0f} s"
     )
-    if best and best.get("stand_in"):
+    if best and best.get("failed"):
+        print(f"no plan could be evaluated; the last reason: {best['reasons'][0]}")
+    elif best and best.get("stand_in"):
         print(f"best (stand-in evaluator): {best['key']}, objective {best['objective_min']:.2f}")
     elif best:
         print_table(evaluation_table(Evaluation.model_validate(best)))

@@ -37,8 +37,10 @@ def write_report(result_path: Path, out: Path) -> list[Path]:
     result = json.loads(result_path.read_text())
     if not result.get("best"):
         raise ValueError(f"{result_path}: the run has no evaluated plan to report")
-    if result["best"].get("stand_in"):
-        raise ValueError(f"{result_path}: made with a stand-in evaluator, there is no route to draw")
+    if result["best"].get("stand_in") or result["best"].get("failed"):
+        raise ValueError(
+            f"{result_path}: no real evaluation (stand-in evaluator or failed), no route to draw"
+        )
     scenario = Scenario.model_validate(result["scenario"])
     ev = Evaluation.model_validate(result["best"])
     out.mkdir(parents=True, exist_ok=True)
