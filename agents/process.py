@@ -30,6 +30,8 @@ from population_store.protocol import (
     ResultsReply,
     ResultsRequest,
     RunConfig,
+    StopReply,
+    StopRequest,
     SubmitReply,
     SubmitRequest,
     decode,
@@ -184,6 +186,16 @@ class BusContext:
         req = RemoveRequest(run=self.run, agent=self.agent_id, keys=keys, reason=reason)
         return request_retry(self.session, self.keys.remove, req, RemoveReply).removed
 
+    def stop(self, reason: str) -> None:
+        """Ask the store to stop the run (every process then leaves)."""
+        request_retry(
+            self.session,
+            self.keys.stop,
+            StopRequest(run=self.run, agent=self.agent_id, reason=reason),
+            StopReply,
+        )
+        self.stop_event.set()
+
     def wait_for_change(self, timeout_s: float) -> None:
         self._check()
         with self.changed:
@@ -206,6 +218,8 @@ def run_agent(
         base_seed = ctx.config.seed if seed is None else seed
         ctx.rng = np.random.default_rng([base_seed, sum(map(ord, kind))])
         agent = AGENTS[kind](base_seed)
+        if hasattr(agent, "configure"):
+            agent.configure(ctx.config)
         log.info("%s joined run %s", agent_id, run)
         try:
             while True:

@@ -74,6 +74,7 @@ def run_team(
     evaluator: str = "inner",
     progress: bool = True,
     resume: bool = False,
+    agent_kinds: tuple[str, ...] = AGENT_KINDS,
 ) -> dict:
     """Run a search to its end and write ``out/result.json``; return that result."""
     out.mkdir(parents=True, exist_ok=True)
@@ -108,7 +109,7 @@ def run_team(
 
             _sub = session.declare_subscriber(Keys(run).stats, on_stats)
             store = team.start("store", ["store", "--db", str(db), *bus])
-            for kind in AGENT_KINDS:
+            for kind in agent_kinds:
                 team.start(kind, ["agent", kind, *bus])
             for i in range(workers):
                 team.start(f"worker{i}", ["worker", "--evaluator", evaluator, *bus])

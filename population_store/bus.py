@@ -76,6 +76,7 @@ class Keys:
         self.control = f"{root}/control"
         self.stats = f"{root}/stats"
         self.queued = f"{root}/queued"
+        self.stop = f"{root}/stop"
         self.alive_all = f"{root}/alive/**"
 
     def evaluated(self, agent: str) -> str:

@@ -56,6 +56,8 @@ class RunConfig(Message):
     max_minutes: float | None = None
     seed: int = 0
     lease_s: float = 30.0
+    generations: int = 11
+    """For the GA baseline: how many generations it runs."""
 
 
 class SubmitRequest(Message):
@@ -125,6 +127,18 @@ class RemoveRequest(Message):
 
 class RemoveReply(Message):
     removed: int
+
+
+class StopRequest(Message):
+    """Stop the run (asked by a user or by an agent that has finished, like the GA baseline)."""
+
+    agent: str
+    reason: str = Field(min_length=1, max_length=500)
+
+
+class StopReply(Message):
+    stopped: bool
+    reason: str
 
 
 class PopulationRequest(Message):

@@ -37,6 +37,8 @@ from population_store.protocol import (
     ResultsRequest,
     RunConfig,
     Stats,
+    StopReply,
+    StopRequest,
     SubmitItem,
     SubmitReply,
     SubmitRequest,
@@ -75,6 +77,7 @@ class StoreService:
             k.results: self._wrap(ResultsRequest, self._results),
             k.remove: self._wrap(RemoveRequest, self._remove),
             k.population: self._wrap(PopulationRequest, self._population),
+            k.stop: self._wrap(StopRequest, self._stop),
         }
         self._queryables = [self.session.declare_queryable(key, h) for key, h in handlers.items()]
         self._workers = self.session.liveliness().declare_subscriber(
@@ -164,6 +167,15 @@ class StoreService:
             update = PopulationUpdate(run=self.run, seq=self.store.seq, removed=gone, best=self.store.best())
             self.session.put(self.keys.population, encode(update))
         return RemoveReply(run=self.run, removed=len(gone))
+
+    def _stop(self, msg: StopRequest) -> StopReply:
+        if not self.store.stopped:
+            log.info("%s asks to stop: %s", msg.agent, msg.reason)
+            self.store.stop(msg.reason)
+            self.session.put(
+                self.keys.control, encode(Control(run=self.run, action="stop", reason=msg.reason))
+            )
+        return StopReply(run=self.run, stopped=True, reason=self.store.stop_reason or msg.reason)
 
     def _population(self, _msg: PopulationRequest) -> PopulationSnapshot:
         return PopulationSnapshot(

@@ -86,7 +86,20 @@ def test_scenarios_list_and_show_json() -> None:
 
 
 def test_every_command_has_help_with_an_example() -> None:
-    for cmd in (["evaluate"], ["scenarios"], ["scenarios", "show"]):
+    commands = [
+        "evaluate",
+        "run",
+        "baseline",
+        "router",
+        "store",
+        "worker",
+        "agent",
+        "watch",
+        "report",
+        "launch",
+        "certs",
+    ]
+    for cmd in (*([c] for c in commands), ["scenarios"], ["scenarios", "show"]):
         r = run(*cmd, "--help")
         assert r.returncode == 0 and "Example: ateams" in r.stdout, cmd
 
@@ -99,3 +112,28 @@ def test_run_refuses_to_overwrite_a_recorded_run(tmp_path: Path) -> None:
     r = run("run", "--out", str(tmp_path))
     assert r.returncode == 2 and "already holds a run: continue it with --resume" in r.stderr
     assert SqliteStore.read_config(tmp_path / "store.sqlite").run == "old"
+
+
+def test_baseline_runs_its_generations_and_writes_the_same_result(tmp_path: Path) -> None:
+    out = tmp_path / "b"
+    r = run(
+        "baseline",
+        "--evaluator",
+        "sleep:0.05",
+        "--population-size",
+        "6",
+        "--generations",
+        "3",
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+        timeout=180,
+    )
+    assert r.returncode == 0, r.stdout[-1500:] + r.stderr[-1500:]
+    result = json.loads((out / "result.json").read_text())
+    assert result["stop_reason"] == "baseline: 3 generations of 6"
+    assert [a["kind"] for a in result["agents"].values()] == ["baseline"]
+    (agent,) = result["agents"].values()
+    assert agent["evaluations_asked"] == 18 and result["evaluations"] <= 18
+    assert result["history"] and result["population"] and result["scenario"]["name"] == "scenario1"

@@ -62,6 +62,11 @@ class FakeContext:
     def wait_for_change(self, timeout_s: float) -> None:
         pass
 
+    stopped: str | None = None
+
+    def stop(self, reason: str) -> None:
+        self.stopped = reason
+
 
 @pytest.fixture(scope="module")
 def space() -> ParamSpace:
@@ -72,8 +77,8 @@ def in_bounds(space: ParamSpace, x: list[float]) -> bool:
     return bool(np.all(np.array(x) >= space.low - 1e-12) and np.all(np.array(x) <= space.high + 1e-12))
 
 
-def test_registry_has_the_four_agents() -> None:
-    assert set(AGENTS) == {"constructor", "ga", "nm", "destroyer"}
+def test_registry_has_the_four_agents_and_the_baseline() -> None:
+    assert set(AGENTS) == {"constructor", "ga", "nm", "destroyer", "baseline"}
     assert {AGENTS[k](0).kind for k in AGENTS} == set(AGENTS)
 
 
@@ -141,3 +146,19 @@ def test_destroyer_rules() -> None:
     # With too few feasible members, infeasible ones stay so the GA has parents.
     few = sort_members([member("a", p, 5.0), member("bad", [*p[:6], 3.0], 1.0, feasible=False, dropped=1)])
     assert to_remove(few, capacity=5)[0] == []
+
+
+def test_baseline_runs_whole_generations_keeps_elites_then_stops(space: ParamSpace) -> None:
+    from agents.search.baseline import BaselineGA
+
+    ctx = FakeContext(space, lambda x: (sum(x), True))
+    ga = BaselineGA(seed=3, population=6, generations=3)
+    for _ in range(3):
+        ga.step(ctx)
+    assert ctx.stopped is None and len(ctx.asked) == 18
+    gens = [ctx.asked[i : i + 6] for i in range(0, 18, 6)]
+    best_of_first = sorted(gens[0], key=sum)[:2]
+    assert gens[1][:2] == best_of_first  # two elites carried over
+    assert all(in_bounds(space, x) and x[6] in (1.0, 2.0, 3.0) for x in ctx.asked)
+    ga.step(ctx)
+    assert ctx.stopped == "baseline: 3 generations of 6" and len(ctx.asked) == 18

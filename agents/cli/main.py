@@ -319,6 +319,10 @@ def run_cmd(
             budget,
         )
     result = run_team(cfg, out, workers, listen, evaluator=evaluator, resume=resume)
+    _print_result(result, out)
+
+
+def _print_result(result: dict, out: Path) -> None:
     best = result["best"]
     print(
         f"stopped: {result['stop_reason']} after {result['evaluations']} evaluations, "
@@ -331,6 +335,48 @@ def run_cmd(
     elif best:
         print_table(evaluation_table(Evaluation.model_validate(best)))
     print(f"wrote {out / 'result.json'}")
+
+
+@app.command("baseline")
+@one_line_errors
+def baseline_cmd(
+    scenario: Annotated[str, typer.Option(help="a built-in name or a .toml/.json file")] = "scenario1",
+    workers: Annotated[int, typer.Option(help="evaluation workers (default: cores)")] = os.cpu_count() or 1,
+    seed: int = 0,
+    time_limit: Annotated[
+        float | None, typer.Option("--time-limit", help="inner solver wall time (s)")
+    ] = None,
+    budget: Annotated[int | None, typer.Option(help="inner solver deterministic budget")] = None,
+    population_size: int = 30,
+    generations: Annotated[int, typer.Option(help="generations (the paper: up to 11)")] = 11,
+    max_minutes: Annotated[float | None, typer.Option(help="stop after this many minutes")] = None,
+    out: Annotated[Path, typer.Option(help="where result.json and store.sqlite go")] = Path("out-baseline"),
+    listen: Annotated[
+        str | None, typer.Option(help="the router's endpoint (default: a free loopback port)")
+    ] = None,
+    evaluator: Annotated[str, typer.Option(help="inner, or sleep:SECONDS")] = "inner",
+) -> None:
+    """The conventional two-level GA (the paper's baseline), on the same workers and evaluator.
+
+    Example: ateams baseline --scenario scenario1 --workers 2 --seed 1 --out out-baseline
+    """
+    from agents.run import run_team
+
+    if (out / "store.sqlite").exists():
+        raise fail(f"{out / 'store.sqlite'} already holds a run: choose another --out")
+    cfg = _run_config(
+        f"b{uuid.uuid4().hex[:8]}",
+        scenario,
+        population_size,
+        10**6,
+        None,
+        max_minutes,
+        seed,
+        time_limit,
+        budget,
+    ).model_copy(update={"generations": generations})
+    result = run_team(cfg, out, workers, listen, evaluator=evaluator, agent_kinds=("baseline",))
+    _print_result(result, out)
 
 
 @app.command("watch")

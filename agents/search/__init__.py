@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from agents.search.base import Agent, Context, penalised
+from agents.search.baseline import BaselineGA
 from agents.search.constructor import Constructor
 from agents.search.destroyer import Destroyer, to_remove
 from agents.search.ga import GAImprover
@@ -16,6 +17,7 @@ AGENTS: dict[str, Callable[[int], Agent]] = {
     "ga": lambda seed: GAImprover(),
     "nm": lambda seed: NelderMeadImprover(),
     "destroyer": lambda seed: Destroyer(),
+    "baseline": lambda seed: BaselineGA(seed),
 }
 
 __all__ = ["AGENTS", "Agent", "Context", "ParamSpace", "penalised", "to_remove"]

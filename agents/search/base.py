@@ -27,6 +27,10 @@ class Context(Protocol):
 
     def remove(self, keys: list[str], reason: str) -> int: ...
 
+    def stop(self, reason: str) -> None:
+        """End the run (the GA baseline does, after its last generation)."""
+        ...
+
     def wait_for_change(self, timeout_s: float) -> None:
         """Block until the population changes or the timeout passes."""
         ...
