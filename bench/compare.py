@@ -1,0 +1,288 @@
+"""The paper's comparison: A-Teams against the two-level GA baseline and against Optuna.
+
+For each scenario and seed: `ateams run` (the A-Team), `ateams baseline` (the GA, population 30,
+up to 11 generations), and Optuna's CMA-ES and TPE samplers with the budget of distinct
+evaluations the GA used on that seed; every method on the same evaluator and the same number of
+workers over the bus. Reported per method and scenario: wall time (mean +- sd), evaluations, best
+objective, feasible rate (of evaluated plans), and the wall time and evaluations to reach within
+1% or 1 minute (whichever is larger) of the best objective any method found on that scenario.
+
+    python -m bench.compare --quick          # one scenario, one seed, small budgets: minutes
+    python -m bench.compare                  # 3 scenarios x 5 seeds: hours on two cores
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import math
+import statistics
+import sys
+import tempfile
+from pathlib import Path
+
+from agents.run import run_team
+from bench.machine import describe_machine
+from population_store.protocol import RunConfig
+from scenarios import load_scenario
+
+METHODS = ("ateams", "baseline", "cmaes", "tpe")
+
+
+def _config(
+    run: str,
+    scenario: str,
+    seed: int,
+    population: int,
+    generations: int,
+    budget: int,
+    max_evals: int | None = None,
+    rounds: int = 5,
+) -> RunConfig:
+    sc = load_scenario(scenario)
+    sc = sc.model_copy(update={"solver": sc.solver.model_copy(update={"budget": budget})})
+    return RunConfig(
+        run=run,
+        scenario=sc.model_dump(mode="json"),
+        population_size=population,
+        rounds=rounds,
+        max_evals=max_evals,
+        seed=seed,
+        generations=generations,
+    )
+
+
+def run_optuna(
+    sampler_name: str, scenario: str, seed: int, budget_evals: int, workers: int, inner_budget: int, out: Path
+) -> dict:
+    """Optuna ask/tell in batches of `workers` trials, each trial one evaluation job on the bus."""
+    import optuna
+
+    from agents.process import BusContext
+    from agents.run import Team, free_port
+    from agents.run import build_result as build
+    from agents.search.base import penalised
+    from agents.search.space import ParamSpace
+    from population_store.bus import BusOptions, open_session
+    from population_store.sqlite_store import SqliteStore
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    out.mkdir(parents=True, exist_ok=True)
+    run = f"optuna-{sampler_name}-{seed}"
+    cfg = _config(run, scenario, seed, 30, 0, inner_budget, rounds=10**6)
+    SqliteStore(out / "store.sqlite", cfg).close()
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    team = Team(log_dir=out)
+    import time
+
+    t0 = time.monotonic()
+    try:
+        team.start("router", ["router", "--listen", endpoint])
+        bus = ["--connect", endpoint, "--run", run]
+        team.start("store", ["store", "--db", str(out / "store.sqlite"), *bus])
+        for i in range(workers):
+            team.start(f"worker{i}", ["worker", *bus])
+        with open_session(BusOptions(connect=(endpoint,)), deadline_s=30) as session:
+            ctx = BusContext(session, run, sampler_name, f"{sampler_name}-{seed}", seed)
+            space = ParamSpace.of(load_scenario(scenario))
+            sampler = (
+                optuna.samplers.CmaEsSampler(seed=seed)
+                if sampler_name == "cmaes"
+                else optuna.samplers.TPESampler(seed=seed)
+            )
+            study = optuna.create_study(sampler=sampler)
+            names = ["s1x", "s1y", "s2x", "s2y", "w1", "w2", "depot"]
+            lows = [*space.low[:6], 0.5]
+            highs = [*space.high[:6], 3.499]
+            distinct: set[str] = set()
+            while len(distinct) < budget_evals:
+                trials = [study.ask() for _ in range(workers)]
+                xs = [
+                    [t.suggest_float(n, lo, hi) for n, lo, hi in zip(names, lows, highs, strict=True)]
+                    for t in trials
+                ]
+                members = ctx.evaluate([space.clip(x) for x in xs])
+                for t, m in zip(trials, members, strict=True):
+                    study.tell(t, penalised(m))
+                    if m is not None:
+                        distinct.add(m.key)
+            ctx.stop(f"{sampler_name}: {len(distinct)} distinct evaluations")
+    finally:
+        team.stop()
+    return build(out / "store.sqlite", time.monotonic() - t0)
+
+
+def one(
+    method: str, scenario: str, seed: int, args: argparse.Namespace, root: Path, ga_evals: int | None
+) -> dict:
+    out = root / f"{scenario}-{method}-{seed}"
+    if method == "ateams":
+        cfg = _config(f"at-{seed}", scenario, seed, args.population, 0, args.inner_budget)
+        return run_team(cfg, out, args.workers, None, progress=False)
+    if method == "baseline":
+        cfg = _config(
+            f"ga-{seed}", scenario, seed, args.population, args.generations, args.inner_budget, rounds=10**6
+        )
+        return run_team(cfg, out, args.workers, None, progress=False, agent_kinds=("baseline",))
+    return run_optuna(method, scenario, seed, ga_evals or 30, args.workers, args.inner_budget, out)
+
+
+def reach(result: dict, target: float) -> tuple[float | None, int | None]:
+    for h in result["history"]:
+        if h["objective_min"] <= target:
+            return h["t_s"], h["evaluations"]
+    return None, None
+
+
+def summarise(results: dict, scenarios: list[str], seeds: list[int]) -> list[str]:
+    lines = [
+        "| scenario | method | wall time s (mean +- sd) | evaluations | best objective min (mean) "
+        "| best over seeds | feasible rate | reached (seeds) | time to reach s (median) "
+        "| evaluations to reach (median) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for sc in scenarios:
+        bests = [
+            r["best"]["objective_min"]
+            for (s, _, _), r in results.items()
+            if s == sc and r["best"] and r["best"]["feasible"]
+        ]
+        if not bests:
+            continue
+        best_any = min(bests)
+        target = best_any + max(0.01 * abs(best_any), 1.0)
+        for m in METHODS:
+            rs = [results[(sc, m, seed)] for seed in seeds if (sc, m, seed) in results]
+            if not rs:
+                continue
+            walls = [r["wall_time_s"] for r in rs]
+            objs = [
+                r["best"]["objective_min"] if r["best"] and r["best"]["feasible"] else math.inf for r in rs
+            ]
+            feas = [sum(p["feasible"] for p in r["population"]) / max(1, len(r["population"])) for r in rs]
+            reached = [reach(r, target) for r in rs]
+            hit = [x for x in reached if x[0] is not None]
+            sd = statistics.stdev(walls) if len(walls) > 1 else 0.0
+            lines.append(
+                f"| {sc} | {m} | {statistics.mean(walls):.0f} +- {sd:.0f} | "
+                f"{statistics.mean(r['evaluations'] for r in rs):.0f} | {statistics.mean(objs):.2f} "
+                f"| {min(objs):.2f} "
+                f"| {statistics.mean(feas):.2f} | {len(hit)}/{len(rs)} "
+                f"| {statistics.median(h[0] for h in hit) if hit else float('nan'):.0f} "
+                f"| {statistics.median(h[1] for h in hit) if hit else float('nan'):.0f} |"
+            )
+    return lines
+
+
+def draw(results: dict, scenario: str, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.5))
+    colours = dict(zip(METHODS, ("tab:green", "tab:purple", "tab:orange", "tab:blue"), strict=True))
+    for (sc, m, seed), r in sorted(results.items()):
+        if sc != scenario or not r["history"]:
+            continue
+        h = r["history"]
+        for ax, key in ((a1, "t_s"), (a2, "evaluations")):
+            ax.step(
+                [x[key] for x in h],
+                [x["objective_min"] for x in h],
+                where="post",
+                color=colours[m],
+                alpha=0.8,
+                label=f"{m} seed {seed}",
+            )
+    for ax, label in ((a1, "wall time (s)"), (a2, "evaluations")):
+        ax.set_xlabel(label)
+        ax.set_ylabel("best objective (min)")
+        ax.grid(alpha=0.3)
+    a1.legend(fontsize=7)
+    fig.suptitle(f"{scenario}: best objective of each method and seed")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="scenario 3, one seed, small budgets")
+    ap.add_argument("--scenarios", nargs="+", default=["scenario1", "scenario2", "scenario3"])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--population", type=int, default=30)
+    ap.add_argument("--generations", type=int, default=11)
+    ap.add_argument("--inner-budget", type=int, default=30, help="the inner solver's deterministic budget")
+    ap.add_argument("--out", type=Path, default=Path("bench/results"))
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.scenarios, args.seeds, args.population, args.generations, args.inner_budget = (
+            ["scenario3"],
+            [0],
+            10,
+            4,
+            10,
+        )
+    results: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        for sc in args.scenarios:
+            for seed in args.seeds:
+                ga = one("baseline", sc, seed, args, root, None)
+                results[(sc, "baseline", seed)] = ga
+                for m in ("ateams", "cmaes", "tpe"):
+                    results[(sc, m, seed)] = one(m, sc, seed, args, root, ga["evaluations"])
+                for m in METHODS:
+                    r = results[(sc, m, seed)]
+                    best = r["best"]["objective_min"] if r["best"] else float("nan")
+                    print(
+                        f"{sc} seed {seed} {m:8s} {r['wall_time_s']:6.0f} s {r['evaluations']:5d} evals "
+                        f"best {best:.2f} ({r['stop_reason']})",
+                        flush=True,
+                    )
+    table = summarise(results, args.scenarios, args.seeds)
+    name = "compare_quick" if args.quick else "compare"
+    args.out.mkdir(parents=True, exist_ok=True)
+    for sc in args.scenarios:
+        draw(results, sc, args.out / f"{'quick_' if args.quick else ''}convergence_{sc}.png")
+    cmd = " ".join(["python -m bench.compare", *(argv if argv is not None else sys.argv[1:])])
+    text = "\n".join(
+        [
+            f"# A-Teams against the GA baseline and Optuna{' (quick mode)' if args.quick else ''}",
+            "",
+            f"- date: {dt.date.today().isoformat()}",
+            f"- machine: {describe_machine()}",
+            f"- command: `{cmd}`",
+            f"- scenarios {args.scenarios}, seeds {args.seeds}, {args.workers} workers, "
+            f"population {args.population}, "
+            f"GA generations {args.generations}, inner solver deterministic budget {args.inner_budget}",
+            "- Optuna's samplers get the distinct evaluations the GA used on that seed",
+            "",
+            *table,
+            "",
+        ]
+    )
+    (args.out / f"{name}.md").write_text(text)
+    (args.out / f"{name}.json").write_text(
+        json.dumps(
+            {
+                f"{k[0]}/{k[1]}/{k[2]}": {
+                    "wall_time_s": v["wall_time_s"],
+                    "evaluations": v["evaluations"],
+                    "best": v["best"]["objective_min"] if v["best"] else None,
+                    "history": v["history"],
+                }
+                for k, v in results.items()
+            },
+            indent=1,
+        )
+    )
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
