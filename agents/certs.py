@@ -76,4 +76,4 @@ def make_certs(
         p.chmod(0o600)
     csr.unlink()
     ext.unlink()
-    return {"ca": ca, "certificate": crt, "private_key": key, "users": users, "password": Path(password)}
+    return {"ca": ca, "certificate": crt, "private_key": key, "users": users}, password

@@ -433,12 +433,17 @@ def certs_cmd(
 
     Example: ateams certs deploy/certs --host hub.example.org --ip 192.0.2.10
     """
+    import subprocess
+
     from agents.certs import make_certs
 
-    files = make_certs(out, host, ip, user, password)
-    for label in ("ca", "certificate", "private_key", "users"):
-        print(f"{label}: {files[label]}")
-    print(f"user {user!r}, password {str(files['password'])!r} (also in {files['users']})")
+    try:
+        files, secret = make_certs(out, host, ip, user, password)
+    except (OSError, subprocess.CalledProcessError) as exc:
+        raise fail(f"openssl failed: {getattr(exc, 'stderr', b'') or exc}") from None
+    for label, path in files.items():
+        print(f"{label}: {path}")
+    print(f"user {user!r}, password {secret!r} (also in {files['users']})")
 
 
 @app.command("report")
