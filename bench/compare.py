@@ -235,6 +235,8 @@ def main(argv: list[str] | None = None) -> int:
                 results[(sc, "baseline", seed)] = ga
                 for m in ("ateams", "cmaes", "tpe"):
                     results[(sc, m, seed)] = one(m, sc, seed, args, root, ga["evaluations"])
+                if any(results[(sc, m, seed)]["stop_reason"] == "interrupted" for m in METHODS):
+                    raise SystemExit("interrupted: no partial table is written (it would mix in a cut run)")
                 for m in METHODS:
                     r = results[(sc, m, seed)]
                     best = r["best"]["objective_min"] if r["best"] else float("nan")
