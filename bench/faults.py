@@ -15,7 +15,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from bench.machine import describe_machine
+from bench.machine import describe_machine, write_report
 
 F, T, P = "tests/test_faults.py::", "tests/test_team.py::", "tests/test_protocol.py::"
 TESTS = {
@@ -83,9 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     bad = [f for fs in failures.values() for f in fs]
     lines += ["", "Failures: " + ("none" if not bad else ""), *bad]
     lines += ["", "Load figures: `bench/results/scale.md`; overhead: `bench/results/overhead.md`."]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_report(args.out, lines)
     return 0 if not bad else 1
 
 

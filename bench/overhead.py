@@ -27,7 +27,7 @@ from pathlib import Path
 import zenoh
 
 from agents.run import Team, free_port
-from bench.machine import describe_machine
+from bench.machine import describe_machine, write_report
 from bench.plans import random_plans
 from population_store.bus import BusOptions, Keys, open_session, request, request_retry
 from population_store.protocol import ConfigRequest, RunConfig, Stats, SubmitReply, SubmitRequest, decode
@@ -209,9 +209,7 @@ def main(argv: list[str] | None = None) -> int:
         f"| real evaluator (deterministic mode), {scale['n']} scenario-1 plans: 2 workers against 1 "
         f"| {scale['ratio']:.2f}x ({scale['two']:.2f}/s against {scale['one']:.2f}/s) | >= 1.8x |"
     )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_report(args.out, lines)
     return 0
 
 

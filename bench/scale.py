@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from agents.process import BusContext, Stopped
-from bench.machine import describe_machine
+from bench.machine import describe_machine, write_report
 from bench.overhead import Harness
 from bench.plans import random_plans
 from scenarios import load_scenario
@@ -166,9 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "Bar: 64 simulated workers keep a parallel efficiency of at least 0.9.",
     ]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_report(args.out, lines)
     return 0
 
 
