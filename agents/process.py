@@ -63,6 +63,7 @@ class BusContext:
         self.space = ParamSpace.of(self.scenario)
         self.capacity = self.config.population_size
         self.rng = np.random.default_rng(seed)
+        self.priority = 0  # the agent's own (Agent.priority), set by run_agent
         self.stop_event = threading.Event()
         self.changed = threading.Condition()
         self.members: dict[str, Member] = {}
@@ -144,7 +145,9 @@ class BusContext:
 
     def evaluate(self, candidates: list[list[float]]) -> list[Member | None]:
         self._check()
-        req = SubmitRequest(run=self.run, agent=self.agent_id, kind=self.kind, candidates=candidates)
+        req = SubmitRequest(
+            run=self.run, agent=self.agent_id, kind=self.kind, candidates=candidates, priority=self.priority
+        )
         reply = request_retry(self.session, self.keys.submit, req, SubmitReply)
         self.asked += len(candidates)
         if reply.stopped:
@@ -218,6 +221,7 @@ def run_agent(
         base_seed = ctx.config.seed if seed is None else seed
         ctx.rng = np.random.default_rng([base_seed, sum(map(ord, kind))])
         agent = AGENTS[kind](base_seed)
+        ctx.priority = getattr(agent, "priority", 0)
         if hasattr(agent, "configure"):
             agent.configure(ctx.config)
         log.info("%s joined run %s", agent_id, run)

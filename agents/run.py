@@ -11,6 +11,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from population_store.bus import BusOptions, Keys, open_session
 from population_store.protocol import ProtocolError, RunConfig, Stats, decode
@@ -18,6 +19,21 @@ from population_store.ranking import sort_members
 from population_store.sqlite_store import SqliteStore
 
 AGENT_KINDS = ("constructor", "ga", "nm", "destroyer")
+
+
+def run_config(
+    run: str, scenario: str, solver_update: dict[str, Any] | None = None, **settings: Any
+) -> RunConfig:
+    """The one builder of a run's settings, for the CLI and the benchmarks: the scenario loaded
+    and embedded (every process evaluates the same one), its solver settings updated when
+    given (validated: a bad value raises pydantic's ValidationError), the rest RunConfig's."""
+    from scenarios import SolverSettings, load_scenario
+
+    sc = load_scenario(scenario)
+    if solver_update:
+        solver = SolverSettings.model_validate({**sc.solver.model_dump(), **solver_update})
+        sc = sc.model_copy(update={"solver": solver})
+    return RunConfig(run=run, scenario=sc.model_dump(mode="json"), **settings)
 
 
 def free_port() -> int:

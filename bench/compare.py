@@ -22,7 +22,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from agents.run import run_team
+from agents.run import run_config, run_team
 from bench.machine import describe_machine
 from population_store.protocol import RunConfig
 from scenarios import load_scenario
@@ -30,27 +30,9 @@ from scenarios import load_scenario
 METHODS = ("ateams", "baseline", "cmaes", "tpe")
 
 
-def _config(
-    run: str,
-    scenario: str,
-    seed: int,
-    population: int,
-    generations: int,
-    budget: int,
-    max_evals: int | None = None,
-    rounds: int = 5,
-) -> RunConfig:
-    sc = load_scenario(scenario)
-    sc = sc.model_copy(update={"solver": sc.solver.model_copy(update={"budget": budget})})
-    return RunConfig(
-        run=run,
-        scenario=sc.model_dump(mode="json"),
-        population_size=population,
-        rounds=rounds,
-        max_evals=max_evals,
-        seed=seed,
-        generations=generations,
-    )
+def _config(run: str, scenario: str, seed: int, inner_budget: int, **settings: object) -> RunConfig:
+    """The CLI's builder, with the inner solver's deterministic budget."""
+    return run_config(run, scenario, {"mode": "deterministic", "budget": inner_budget}, seed=seed, **settings)
 
 
 def run_optuna(
@@ -70,7 +52,7 @@ def run_optuna(
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     out.mkdir(parents=True, exist_ok=True)
     run = f"optuna-{sampler_name}-{seed}"
-    cfg = _config(run, scenario, seed, 30, 0, inner_budget, rounds=10**6)
+    cfg = _config(run, scenario, seed, inner_budget, rounds=10**6)
     SqliteStore(out / "store.sqlite", cfg).close()
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     team = Team(log_dir=out)
@@ -118,11 +100,17 @@ def one(
 ) -> dict:
     out = root / f"{scenario}-{method}-{seed}"
     if method == "ateams":
-        cfg = _config(f"at-{seed}", scenario, seed, args.population, 0, args.inner_budget)
+        cfg = _config(f"at-{seed}", scenario, seed, args.inner_budget, population_size=args.population)
         return run_team(cfg, out, args.workers, None, progress=False)
     if method == "baseline":
         cfg = _config(
-            f"ga-{seed}", scenario, seed, args.population, args.generations, args.inner_budget, rounds=10**6
+            f"ga-{seed}",
+            scenario,
+            seed,
+            args.inner_budget,
+            population_size=args.population,
+            generations=args.generations,
+            rounds=10**6,
         )
         return run_team(cfg, out, args.workers, None, progress=False, agent_kinds=("baseline",))
     return run_optuna(method, scenario, seed, ga_evals or 30, args.workers, args.inner_budget, out)
@@ -172,6 +160,73 @@ def summarise(results: dict, scenarios: list[str], seeds: list[int]) -> list[str
                 f"| {statistics.median(h[0] for h in hit) if hit else float('nan'):.0f} "
                 f"| {statistics.median(h[1] for h in hit) if hit else float('nan'):.0f} |"
             )
+    return lines
+
+
+def tolerance(objective: float) -> float:
+    """The issue's "within 1% or 1 minute, whichever is larger"."""
+    return max(0.01 * abs(objective), 1.0)
+
+
+def final(r: dict) -> float:
+    return r["best"]["objective_min"] if r["best"] and r["best"]["feasible"] else math.inf
+
+
+def _median(xs: list[float]) -> float:
+    return statistics.median(xs) if xs else math.nan
+
+
+def bars(results: dict, scenarios: list[str], seeds: list[int]) -> list[str]:
+    """The issue's three bars, judged from the figures (medians over seeds; a seed that never
+    reaches counts as infinitely slow), with the per-seed counts beside them."""
+    lines = ["## The bars, judged from these runs", ""]
+    ok1 = ok2 = ok3 = True
+    rows = [
+        "| scenario | GA final (median) | A-Teams final (median) | A-Teams time to GA final / GA wall "
+        "(median; seeds <= 0.5) | evaluations to best-found target: A-Teams / CMA-ES / TPE (median) "
+        "| A-Teams seeds reaching best found |",
+        "|---|---|---|---|---|---|",
+    ]
+    for sc in scenarios:
+        have = [s for s in seeds if all((sc, m, s) in results for m in METHODS)]
+        if not have:
+            continue
+        best_any = min(final(results[(sc, m, s)]) for m in METHODS for s in have)
+        target = best_any + tolerance(best_any)
+        ratios, ga_finals, at_finals = [], [], []
+        for s in have:
+            ga, at = results[(sc, "baseline", s)], results[(sc, "ateams", s)]
+            g = final(ga)
+            t, _ = reach(at, g + tolerance(g)) if math.isfinite(g) else (None, None)
+            ratios.append(t / ga["wall_time_s"] if t is not None else math.inf)
+            ga_finals.append(g)
+            at_finals.append(final(at))
+        r_med = _median(ratios)
+        g_med, a_med = _median(ga_finals), _median(at_finals)
+        ok1 &= r_med <= 0.5 and a_med <= g_med + tolerance(g_med)
+        to_reach = {}
+        for m in ("ateams", "cmaes", "tpe"):
+            ev = [reach(results[(sc, m, s)], target)[1] for s in have]
+            to_reach[m] = _median([e if e is not None else math.inf for e in ev])
+        ok2 &= to_reach["ateams"] < min(to_reach["cmaes"], to_reach["tpe"])
+        hits = sum(reach(results[(sc, "ateams", s)], target)[0] is not None for s in have)
+        ok3 &= hits == len(have)
+        rows.append(
+            f"| {sc} | {g_med:.2f} | {a_med:.2f} | {r_med:.2f} ({sum(x <= 0.5 for x in ratios)}/{len(have)}) "
+            f"| {to_reach['ateams']:.0f} / {to_reach['cmaes']:.0f} / {to_reach['tpe']:.0f} "
+            f"| {hits}/{len(have)} |"
+        )
+    verdict = {True: "met", False: "not met"}
+    lines += [
+        *rows,
+        "",
+        f"- Bar 1 (A-Teams within tolerance of the GA's final in at most half the GA's wall time, final "
+        f"no worse than the GA's by more than the tolerance; medians): **{verdict[ok1]}**",
+        f"- Bar 2 (fewer evaluations than CMA-ES and TPE to the best-found target; medians): "
+        f"**{verdict[ok2]}**",
+        f"- Bar 3 (A-Teams reaches the best-found target on every seed of every scenario): "
+        f"**{verdict[ok3]}**",
+    ]
     return lines
 
 
@@ -245,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
                         f"best {best:.2f} ({r['stop_reason']})",
                         flush=True,
                     )
-    table = summarise(results, args.scenarios, args.seeds)
+    table = [*summarise(results, args.scenarios, args.seeds), "", *bars(results, args.scenarios, args.seeds)]
     name = "compare_quick" if args.quick else "compare"
     args.out.mkdir(parents=True, exist_ok=True)
     for sc in args.scenarios:

@@ -64,6 +64,9 @@ class SubmitRequest(Message):
     agent: str
     kind: str
     candidates: list[list[float]] = Field(max_length=1000)
+    priority: int = Field(0, ge=0, le=9)
+    """Higher is leased first: an agent that waits on one candidate at a time (the polish)
+    would otherwise queue behind every batch."""
 
 
 class SubmitItem(BaseModel):

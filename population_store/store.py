@@ -3,6 +3,9 @@
 Rules (both backends keep them):
 - Every canonical plan is evaluated at most once per run: a candidate already in the
   archive is answered from it; one already queued or leased gets the same job.
+- Jobs are leased highest priority first, then in submission order; a job asked for
+  again at a higher priority is raised to it. Priorities live in memory only: a resumed
+  run leases its queued jobs in submission order.
 - A leased job goes back to the queue when its lease runs out or its worker is gone;
   a late result for a job that is not done yet is still accepted (idempotent), and
   only the first result of a key is recorded: later ones are acknowledged as duplicates.
@@ -36,6 +39,7 @@ class JobState:
     lease_until: float = 0.0
     attempt: int = 0
     waiters: set[str] = field(default_factory=set)
+    priority: int = 0
 
 
 @dataclass
@@ -107,7 +111,9 @@ class MemoryStore:
         return (time.time() if now is None else now) - self.started_at
 
     # -- commands --------------------------------------------------------------------
-    def submit(self, agent: str, kind: str, plans: list[tuple[str, list[float]]]) -> list[SubmitItem]:
+    def submit(
+        self, agent: str, kind: str, plans: list[tuple[str, list[float]]], priority: int = 0
+    ) -> list[SubmitItem]:
         """Queue canonical plans (key, params); answer known ones from the archive."""
         stats = self.agents.setdefault(agent, AgentStats(kind))
         out = []
@@ -124,6 +130,7 @@ class MemoryStore:
                 self.job_of_key[key] = job.job_id
             else:
                 job = self.jobs[job_id]
+            job.priority = max(job.priority, priority)
             job.waiters.add(agent)
             self._save_job(job)
             out.append(SubmitItem(key=key))
@@ -133,19 +140,23 @@ class MemoryStore:
         return out
 
     def lease(self, worker: str, now: float) -> Job | None:
-        """The oldest queued job, leased to ``worker`` for the run's lease time."""
+        """The most urgent queued job (priority, then the oldest), leased to ``worker`` for the
+        run's lease time."""
         if self.stopped:
             return None
         self.expire_leases(now)
-        for job in self.jobs.values():  # insertion order = submission order
-            if job.status == "queued":
-                job.status, job.worker = "leased", worker
-                job.lease_until = now + self.config.lease_s
-                job.attempt += 1
-                self._save_job(job)
-                self._commit()
-                return Job(job_id=job.job_id, key=job.key, params=job.params, attempt=job.attempt)
-        return None
+        job = None
+        for j in self.jobs.values():  # insertion order = submission order
+            if j.status == "queued" and (job is None or j.priority > job.priority):
+                job = j
+        if job is None:
+            return None
+        job.status, job.worker = "leased", worker
+        job.lease_until = now + self.config.lease_s
+        job.attempt += 1
+        self._save_job(job)
+        self._commit()
+        return Job(job_id=job.job_id, key=job.key, params=job.params, attempt=job.attempt)
 
     def expire_leases(self, now: float) -> int:
         n = 0

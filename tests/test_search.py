@@ -148,6 +148,50 @@ def test_destroyer_rules() -> None:
     assert to_remove(few, capacity=5)[0] == []
 
 
+def test_destroyer_spares_the_best_of_each_depot_when_trimming() -> None:
+    # 12 good depot-1 plans and 3 worse ones from depot 2 and 3; capacity 12 (niche of 2).
+    pop = [member(f"a{i}", [float(i)] * 4 + [10.0, 20.0, 1.0], 1.0 + i) for i in range(12)]
+    pop += [
+        member("b0", [0.5] * 4 + [10.0, 20.0, 2.0], 50.0),
+        member("b1", [0.7] * 4 + [10.0, 20.0, 2.0], 51.0),
+    ]
+    pop += [member("c0", [0.9] * 4 + [10.0, 20.0, 3.0], 60.0)]
+    drop, why = to_remove(sort_members(pop), capacity=12)
+    assert set(drop) == {"a9", "a10", "a11"}  # the two depot-2 and the one depot-3 plans survive
+    assert "3 beyond capacity 12" in why
+
+
+def test_ga_mates_share_a_depot_when_the_pool_allows(space: ParamSpace) -> None:
+    ctx = FakeContext(space, lambda x: (sum(x), True), rng=np.random.default_rng(5))
+    ones = [member(f"o{i}", [*space.low[:2], *space.low[2:4], 2.0, 2.0, 1.0], float(i)) for i in range(3)]
+    threes = [member(f"t{i}", [*space.high[:4], 50.0, 50.0, 3.0], 10.0 + i) for i in range(3)]
+    ctx.members = {m.key: m for m in ones + threes}
+    kids = GAImprover().children(ctx.population(), ctx, n=300)
+    # Depot-1 parents wait 2 min, depot-3 parents 50: a kid of two same-depot parents keeps its
+    # parents' wait (plus at most a small mutation); only a depot mutation (10%) mismatches.
+    mixed = sum((x[6] == 1.0) != (x[4] < 26.0) for x in kids)
+    assert mixed <= 0.15 * len(kids)
+
+
+def test_nelder_mead_starts_from_unpolished_members_and_other_depots(space: ParamSpace) -> None:
+    from agents.search.nelder_mead import start_candidates
+
+    a = member("a", [1.0] * 6 + [1.0], 1.0)
+    b = member("b", [1.0] * 6 + [1.0], 2.0)
+    c = member("c", [1.0] * 6 + [3.0], 9.0)
+    order = [m.key for m in start_candidates(sort_members([a, b, c]))]
+    assert order == ["a", "c", "b"]  # the best, the other depot's best, then the rest
+    nm = NelderMeadImprover()
+    rng = np.random.default_rng(0)
+    picks = []
+    for _ in range(3):
+        m = nm.choose(sort_members([a, b, c]), rng)
+        nm.polished.add(m.key)
+        picks.append(m.key)
+    assert picks == ["a", "c", "b"]
+    assert nm.choose(sort_members([a, b, c]), rng).key in {"a", "b", "c"}  # then restarts
+
+
 def test_baseline_runs_whole_generations_keeps_elites_then_stops(space: ParamSpace) -> None:
     from agents.search.baseline import BaselineGA
 

@@ -63,6 +63,15 @@ def test_leases_are_exclusive_and_expire(make) -> None:
     assert again is not None and again.key == "k1" and again.attempt == 2
 
 
+def test_urgent_jobs_are_leased_first_then_in_submission_order(make) -> None:
+    s = make()
+    s.submit("g", "ga", [("k1", [1.0]), ("k2", [2.0]), ("k3", [3.0])])
+    s.submit("n", "nm", [("k4", [4.0])], priority=1)
+    s.submit("n", "nm", [("k3", [3.0])], priority=1)  # asked again, urgently: raised
+    keys = [s.lease("w", now=0.0).key for _ in range(4)]
+    assert keys == ["k3", "k4", "k1", "k2"]
+
+
 def test_released_worker_jobs_return_and_late_result_counts_once(make) -> None:
     s = make()
     s.submit("a", "ga", [("k1", [1.0])])

@@ -7,7 +7,7 @@ import logging
 import os
 import uuid
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from pydantic import ValidationError
@@ -173,28 +173,13 @@ def router_cmd(
 
 
 def _run_config(
-    run: str,
-    scenario: str,
-    population_size: int,
-    rounds: int,
-    max_evals: int | None,
-    max_minutes: float | None,
-    seed: int,
-    time_limit: float | None,
-    budget: int | None,
+    run: str, scenario: str, time_limit: float | None, budget: int | None, **settings: Any
 ) -> RunConfig:
-    sc = load_scenario(scenario)
-    solver = solver_settings(sc.solver, time_limit, budget, None, None)
-    sc = sc.model_copy(update={"solver": solver})
-    return RunConfig(
-        run=run,
-        scenario=sc.model_dump(mode="json"),
-        population_size=population_size,
-        rounds=rounds,
-        max_evals=max_evals,
-        max_minutes=max_minutes,
-        seed=seed,
-    )
+    """agents.run.run_config, with the CLI's --time-limit/--budget rule and one-line errors."""
+    from agents.run import run_config
+
+    solver = solver_settings(load_scenario(scenario).solver, time_limit, budget, None, None)
+    return run_config(run, scenario, solver.model_dump(), **settings)
 
 
 @app.command("store")
@@ -222,7 +207,15 @@ def store_cmd(
 
     _logging()
     cfg = _run_config(
-        run, scenario, population_size, rounds, max_evals, max_minutes, seed, time_limit, budget
+        run,
+        scenario,
+        time_limit,
+        budget,
+        population_size=population_size,
+        rounds=rounds,
+        max_evals=max_evals,
+        max_minutes=max_minutes,
+        seed=seed,
     )
     raise typer.Exit(run_store(_bus(connect, listen, config), run, db, cfg))
 
@@ -310,13 +303,13 @@ def run_cmd(
         cfg = _run_config(
             run or f"r{uuid.uuid4().hex[:8]}",
             scenario,
-            population_size,
-            rounds,
-            max_evals,
-            max_minutes,
-            seed,
             time_limit,
             budget,
+            population_size=population_size,
+            rounds=rounds,
+            max_evals=max_evals,
+            max_minutes=max_minutes,
+            seed=seed,
         )
     result = run_team(cfg, out, workers, listen, evaluator=evaluator, resume=resume)
     _print_result(result, out)
@@ -367,14 +360,14 @@ def baseline_cmd(
     cfg = _run_config(
         f"b{uuid.uuid4().hex[:8]}",
         scenario,
-        population_size,
-        10**6,
-        None,
-        max_minutes,
-        seed,
         time_limit,
         budget,
-    ).model_copy(update={"generations": generations})
+        population_size=population_size,
+        rounds=10**6,
+        max_minutes=max_minutes,
+        seed=seed,
+        generations=generations,
+    )
     result = run_team(cfg, out, workers, listen, evaluator=evaluator, agent_kinds=("baseline",))
     _print_result(result, out)
 

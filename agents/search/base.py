@@ -40,6 +40,7 @@ class Agent(Protocol):
     """An agent's search logic: one step of work per call."""
 
     kind: str
+    # Optional: ``priority`` (int, default 0): the store leases higher-priority jobs first.
 
     def step(self, ctx: Context) -> None: ...
 

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from agents.search.base import Context
+from agents.search.space import DEPOT
 from population_store.protocol import Member
 
 STOP_TOL_KM = 0.010
 OBJECTIVE_TOL_MIN = 0.01
+NICHE = 2  # the best feasible members of each start depot survive trimming
 
 
 def near_duplicate(a: Member, b: Member) -> bool:
@@ -20,17 +22,35 @@ def near_duplicate(a: Member, b: Member) -> bool:
     )
 
 
+def niche_keys(members: list[Member], capacity: int) -> set[str]:
+    """The best NICHE members of each depot, of a population sorted best first (so feasible
+    ones first, then the least infeasible: the seeds from which the GA may repair a depot whose
+    plans mostly exceed the UGV's energy); fewer in a small pool, so that the niches never
+    take more than half of it."""
+    size = min(NICHE, capacity // 6)
+    seen: dict[float, int] = {}
+    keys = set()
+    for m in members:
+        if seen.get(m.params[DEPOT], 0) < size:
+            seen[m.params[DEPOT]] = seen.get(m.params[DEPOT], 0) + 1
+            keys.add(m.key)
+    return keys
+
+
 def to_remove(members: list[Member], capacity: int) -> tuple[list[str], str]:
     """Keys to drop from a population sorted best first, and why (the paper's destroyer).
 
     Infeasible members go only once the population holds enough feasible ones to refill it,
-    so the GA always has parents early on.
+    so the GA always has parents early on. Trimming to capacity spares the best NICHE feasible
+    members of every start depot: the depot decides the basin (model note), and a pool that
+    lost a depot early can never come back to it.
     """
     feasible = [m for m in members if m.feasible]
     drop: list[str] = []
     reasons = []
+    spared = niche_keys(members, capacity)
     if len(feasible) >= min(capacity, 2):
-        infeasible = [m.key for m in members if not m.feasible]
+        infeasible = [m.key for m in members if not m.feasible and m.key not in spared]
         drop += infeasible
         if infeasible:
             reasons.append(f"{len(infeasible)} infeasible")
@@ -47,7 +67,16 @@ def to_remove(members: list[Member], capacity: int) -> tuple[list[str], str]:
     if dups:
         reasons.append(f"{dups} duplicate")
     if len(kept) > capacity:
-        worst = [m.key for m in kept[capacity:]]
+        spared &= {m.key for m in kept}
+        room = capacity - len(spared)
+        worst = []
+        for m in kept:
+            if m.key in spared:
+                continue
+            if room > 0:
+                room -= 1
+            else:
+                worst.append(m.key)
         drop += worst
         reasons.append(f"{len(worst)} beyond capacity {capacity}")
     return drop, ", ".join(reasons)

@@ -1,5 +1,7 @@
 """GA improver: tournament selection, blend crossover, Gaussian mutation; the depot is an
-integer gene inherited from a parent or mutated to another depot."""
+integer gene inherited from a parent or mutated to another depot. Mates share a depot where
+the pool allows: each depot has its own basin (model note), so blending the stops and waits of
+plans from two depots mostly lands between basins."""
 
 from __future__ import annotations
 
@@ -24,7 +26,10 @@ class GAImprover:
         rng, space = ctx.rng, ctx.space
         out = []
         for _ in range(n):
-            a, b = (np.array(self._select(pop, rng).params) for _ in range(2))
+            first = self._select(pop, rng)
+            same = [m for m in pop if m.params[DEPOT] == first.params[DEPOT]]
+            a = np.array(first.params)
+            b = np.array(self._select(same if len(same) >= 2 else pop, rng).params)
             lo, hi = np.minimum(a, b), np.maximum(a, b)
             d = hi - lo
             child = rng.uniform(lo - ALPHA * d, hi + ALPHA * d)

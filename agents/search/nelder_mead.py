@@ -1,6 +1,9 @@
-"""Nelder-Mead improver: scipy's simplex from the current best over the six continuous
-genes (bounded; the depot held), each function value an evaluation job; restarts from
-the new best, with a randomised initial simplex so that ties and plateaus do not stall it."""
+"""Nelder-Mead improver: scipy's simplex over the six continuous genes (bounded; the depot
+held), each function value an evaluation job. Each polish starts from the best member it has
+not polished yet among the overall best, the best of each depot and the next few: re-polishing
+an unchanged best wastes the budget, and the best of another depot may sit in a better basin.
+When all of those are done it restarts from one of them with a fresh random simplex, so ties
+and plateaus do not stall it."""
 
 from __future__ import annotations
 
@@ -8,13 +11,36 @@ import numpy as np
 
 from agents.search.base import Context, penalised
 from agents.search.space import DEPOT
+from population_store.protocol import Member
 
 MAX_EVALS = 40
 SIMPLEX_SCALE = 0.1  # of each gene's range
+TOP = 4  # the next best members a polish may start from
+
+
+def start_candidates(feasible: list[Member]) -> list[Member]:
+    """Best overall, then each other depot's best, then the next TOP; sorted best first."""
+    out = feasible[:1]
+    for m in feasible:
+        if all(m.params[DEPOT] != o.params[DEPOT] for o in out):
+            out.append(m)
+    keys = {m.key for m in out}
+    return out + [m for m in feasible[1 : 1 + TOP] if m.key not in keys]
 
 
 class NelderMeadImprover:
     kind = "nm"
+    priority = 1  # one candidate at a time: its jobs go before the batches (store rule)
+
+    def __init__(self) -> None:
+        self.polished: set[str] = set()
+
+    def choose(self, feasible: list[Member], rng: np.random.Generator) -> Member:
+        candidates = start_candidates(feasible)
+        for m in candidates:
+            if m.key not in self.polished:
+                return m
+        return candidates[int(rng.integers(len(candidates)))]
 
     def step(self, ctx: Context) -> None:
         from scipy.optimize import minimize  # heavy: imported by the one process that uses it
@@ -23,8 +49,9 @@ class NelderMeadImprover:
         if not pop:
             ctx.wait_for_change(2.0)
             return
-        best = pop[0]
         space, rng = ctx.space, ctx.rng
+        best = self.choose(pop, rng)
+        self.polished.add(best.key)
         depot = best.params[DEPOT]
         x0 = np.array(best.params[:DEPOT])
         span = space.span[:DEPOT]
