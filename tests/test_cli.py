@@ -58,6 +58,7 @@ def test_evaluate_prints_table_and_writes_json(tmp_path: Path) -> None:
         (["evaluate", "--params", PLAN, "--time-limit", "1", "--budget", "3"], "not both"),
         (["evaluate", "--params", PLAN, "--budget", "0"], "solver setting budget"),
         (["scenarios", "show", "nope"], "unknown scenario 'nope'"),
+        (["run", "--lockstep", "--resume", "--out", "/nonexistent"], "a --lockstep run starts afresh"),
     ],
 )
 def test_bad_input_one_line_exit_2(args: list[str], needle: str) -> None:

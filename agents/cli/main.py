@@ -282,13 +282,24 @@ def run_cmd(
     run: Annotated[str | None, typer.Option("--run", help="the run id (default: a new one)")] = None,
     resume: Annotated[bool, typer.Option(help="continue the run recorded in --out")] = False,
     evaluator: Annotated[str, typer.Option(help="inner, or sleep:SECONDS")] = "inner",
+    lockstep: Annotated[
+        bool,
+        typer.Option(
+            help="one process, the agents in turns, one evaluation at a time: with --seed and "
+            "--max-evals the run repeats itself exactly (--workers is ignored)"
+        ),
+    ] = False,
 ) -> None:
     """Run the whole A-Team on this machine until it converges or hits a limit.
 
     Example: ateams run --scenario scenario1 --workers 2 --seed 1 --out out
+
+    Example (repeatable): ateams run --scenario scenario3 --seed 1 --max-evals 200 --lockstep
     """
     from agents.run import run_team
 
+    if resume and lockstep:
+        raise fail("--resume continues an asynchronous run; a --lockstep run starts afresh")
     if resume:
         recorded = SqliteStore.read_config(out / "store.sqlite") if (out / "store.sqlite").exists() else None
         if recorded is None:
@@ -311,7 +322,12 @@ def run_cmd(
             max_minutes=max_minutes,
             seed=seed,
         )
-    result = run_team(cfg, out, workers, listen, evaluator=evaluator, resume=resume)
+    if lockstep:
+        from agents.lockstep import lockstep_team
+
+        result = lockstep_team(cfg, out, evaluator=evaluator)
+    else:
+        result = run_team(cfg, out, workers, listen, evaluator=evaluator, resume=resume)
     _print_result(result, out)
 
 
@@ -348,6 +364,13 @@ def baseline_cmd(
         str | None, typer.Option(help="the router's endpoint (default: a free loopback port)")
     ] = None,
     evaluator: Annotated[str, typer.Option(help="inner, or sleep:SECONDS")] = "inner",
+    lockstep: Annotated[
+        bool,
+        typer.Option(
+            help="one process, the agents in turns, one evaluation at a time: with --seed and "
+            "--max-evals the run repeats itself exactly (--workers is ignored)"
+        ),
+    ] = False,
 ) -> None:
     """The conventional two-level GA (the paper's baseline), on the same workers and evaluator.
 
@@ -368,7 +391,12 @@ def baseline_cmd(
         seed=seed,
         generations=generations,
     )
-    result = run_team(cfg, out, workers, listen, evaluator=evaluator, agent_kinds=("baseline",))
+    if lockstep:
+        from agents.lockstep import lockstep_team
+
+        result = lockstep_team(cfg, out, ("baseline",), evaluator=evaluator)
+    else:
+        result = run_team(cfg, out, workers, listen, evaluator=evaluator, agent_kinds=("baseline",))
     _print_result(result, out)
 
 

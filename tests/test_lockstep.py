@@ -1,0 +1,48 @@
+"""The lockstep team: the real agents, store rules and inner solver in one process; a run with
+a seed and an evaluation budget repeats itself exactly, and another seed gives another run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from agents.lockstep import lockstep_team
+from agents.run import AGENT_KINDS, run_config
+
+
+def _run(tmp: Path, name: str, seed: int, kinds: tuple[str, ...] = AGENT_KINDS, **kw: object) -> dict:
+    cfg = run_config(
+        f"lock-{name}",
+        "scenario1",
+        {"mode": "deterministic", "budget": 5},
+        seed=seed,
+        population_size=6,
+        max_evals=60,
+        **kw,
+    )
+    return lockstep_team(cfg, tmp / name, kinds, progress=False)
+
+
+def _trace(result: dict) -> list[tuple]:
+    """What must repeat: every improvement (plan, objective, count, agent) and the final pool."""
+    hist = [(h["key"], round(h["objective_min"], 9), h["evaluations"], h["agent"]) for h in result["history"]]
+    pool = [(m["key"], round(m["objective_min"], 9)) for m in result["population"]]
+    return [*hist, *pool]
+
+
+def test_a_seeded_lockstep_run_repeats_itself_and_uses_every_agent(tmp_path: Path) -> None:
+    a = _run(tmp_path, "a", seed=4)
+    b = _run(tmp_path, "b", seed=4)
+    c = _run(tmp_path, "c", seed=5)
+    assert a["stop_reason"].startswith("max_evals") and a["evaluations"] == 60
+    assert _trace(a) == _trace(b)
+    assert _trace(a) != _trace(c)
+    kinds = {s["kind"] for s in a["agents"].values() if s["evaluations_asked"] > 0}
+    assert kinds >= {"constructor", "ga", "nm"}  # the improvers ran, not only the constructor
+    assert len(a["population"]) < a["evaluations"]  # the destroyer removed members
+    assert (tmp_path / "a" / "result.json").exists()
+
+
+def test_the_lockstep_baseline_runs_its_generations_and_stops(tmp_path: Path) -> None:
+    r = _run(tmp_path, "ga", seed=1, kinds=("baseline",), generations=2, rounds=10**6)
+    assert r["stop_reason"].startswith("baseline: 2 generations of 6")
+    assert r["evaluations"] <= 12
