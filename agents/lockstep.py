@@ -1,20 +1,22 @@
 """The team in lockstep: the same agents and store rules in one process, taking turns, one
-evaluation at a time. The asynchronous team's order of work depends on timing, so two runs with
-one seed differ; in lockstep a run with a seed and an evaluation budget repeats itself exactly
-(in the inner solver's deterministic mode), which is what a test, a bug report or a comparison
-of two versions of an agent needs."""
+evaluation at a time. The asynchronous team's order of work depends on timing, so two runs
+with one seed differ; in lockstep a run with a seed and an evaluation budget repeats itself
+exactly (in the inner solver's deterministic mode, and without a wall-time limit), which is
+what a test, a bug report or a comparison of two versions of an agent needs."""
 
 from __future__ import annotations
 
 import json
 import logging
+import signal
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from agents.run import AGENT_KINDS, Progress, build_result
+from agents.run import AGENT_KINDS, Progress, _interrupt, build_result
 from agents.search import AGENTS, Agent, ParamSpace
 from agents.worker import evaluate_safely, make_evaluator
 from inner_solver import canonical_plan
@@ -149,10 +151,24 @@ def lockstep_team(
     evaluator: str = "inner",
     progress: bool = True,
 ) -> dict:
-    """``ateams run --lockstep``: as run_team, with the same progress lines and result file."""
+    """``ateams run --lockstep``: as run_team, with the same progress lines and result file;
+    Ctrl-C or SIGTERM ends it with the result so far, marked interrupted."""
     started = time.monotonic()
+    signal.signal(signal.SIGTERM, _interrupt)
+    interrupted = False
+    db = out / "store.sqlite"
     with Progress(enabled=progress) as show:
-        db = run_lockstep(config, out, kinds, evaluator, lambda s: show.update(stats_of(s, started)))
-    result = build_result(db, time.monotonic() - started)
+        try:
+            run_lockstep(config, out, kinds, evaluator, lambda s: show.update(stats_of(s, started)))
+        except KeyboardInterrupt:
+            interrupted = True
+            print("interrupted: the result so far is kept", file=sys.stderr)
+    result = build_result(db, time.monotonic() - started, interrupted)
+    if progress:
+        print(
+            f"lockstep: {result['evaluations']} evaluations, {result['wall_time_s']:.0f} s, "
+            f"{result['stop_reason']}",
+            flush=True,
+        )
     (out / "result.json").write_text(json.dumps(result, indent=2) + "\n")
     return result

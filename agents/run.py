@@ -125,10 +125,12 @@ def run_team(
 
             _sub = session.declare_subscriber(Keys(run).stats, on_stats)
             store = team.start("store", ["store", "--db", str(db), *bus])
-            for kind in agent_kinds:
-                team.start(kind, ["agent", kind, *bus])
+            # Workers first: they are the scarce resource, and the first batch should find them
+            # ready rather than still importing OR-Tools behind the agents.
             for i in range(workers):
                 team.start(f"worker{i}", ["worker", "--evaluator", evaluator, *bus])
+            for kind in agent_kinds:
+                team.start(kind, ["agent", kind, *bus])
             with Progress(enabled=progress) as show:
                 while not done.wait(0.5):
                     if store.poll() is not None:
@@ -209,6 +211,7 @@ def build_result(db: Path, wall_time_s: float, interrupted: bool = False) -> dic
             },
             "evaluations": store.evaluated,
             "wall_time_s": wall_time_s,
+            "last_evaluation_s": max((m.created_s for m in store.archive.values()), default=0.0),
             "stop_reason": "interrupted" if interrupted and not store.stopped else store.stop_reason,
             "scenario": config.scenario,
             "history": store.history,

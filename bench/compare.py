@@ -178,11 +178,14 @@ def _median(xs: list[float]) -> float:
 
 def bars(results: dict, scenarios: list[str], seeds: list[int]) -> list[str]:
     """The issue's three bars, judged from the figures (medians over seeds; a seed that never
-    reaches counts as infinitely slow), with the per-seed counts beside them."""
+    reaches counts as infinitely slow), with the per-seed counts beside them. Times are on the
+    store's clock, which starts when the run is created (start-up counts, for both): A-Teams'
+    time to reach against the GA's time of its last evaluation (its teardown does not count)."""
     lines = ["## The bars, judged from these runs", ""]
     ok1 = ok2 = ok3 = True
+    judged = 0
     rows = [
-        "| scenario | GA final (median) | A-Teams final (median) | A-Teams time to GA final / GA wall "
+        "| scenario | GA final (median) | A-Teams final (median) | A-Teams time to GA final / GA time "
         "(median; seeds <= 0.5) | evaluations to best-found target: A-Teams / CMA-ES / TPE (median) "
         "| A-Teams seeds reaching best found |",
         "|---|---|---|---|---|---|",
@@ -198,9 +201,10 @@ def bars(results: dict, scenarios: list[str], seeds: list[int]) -> list[str]:
             ga, at = results[(sc, "baseline", s)], results[(sc, "ateams", s)]
             g = final(ga)
             t, _ = reach(at, g + tolerance(g)) if math.isfinite(g) else (None, None)
-            ratios.append(t / ga["wall_time_s"] if t is not None else math.inf)
+            ratios.append(t / ga["last_evaluation_s"] if t is not None else math.inf)
             ga_finals.append(g)
             at_finals.append(final(at))
+        judged += 1
         r_med = _median(ratios)
         g_med, a_med = _median(ga_finals), _median(at_finals)
         ok1 &= r_med <= 0.5 and a_med <= g_med + tolerance(g_med)
@@ -216,7 +220,7 @@ def bars(results: dict, scenarios: list[str], seeds: list[int]) -> list[str]:
             f"| {to_reach['ateams']:.0f} / {to_reach['cmaes']:.0f} / {to_reach['tpe']:.0f} "
             f"| {hits}/{len(have)} |"
         )
-    verdict = {True: "met", False: "not met"}
+    verdict = {True: "met", False: "not met"} if judged else {True: "not judged", False: "not judged"}
     lines += [
         *rows,
         "",
@@ -286,12 +290,11 @@ def main(argv: list[str] | None = None) -> int:
         root = Path(tmp)
         for sc in args.scenarios:
             for seed in args.seeds:
-                ga = one("baseline", sc, seed, args, root, None)
-                results[(sc, "baseline", seed)] = ga
-                for m in ("ateams", "cmaes", "tpe"):
-                    results[(sc, m, seed)] = one(m, sc, seed, args, root, ga["evaluations"])
-                if any(results[(sc, m, seed)]["stop_reason"] == "interrupted" for m in METHODS):
-                    raise SystemExit("interrupted: no partial table is written (it would mix in a cut run)")
+                for m in ("baseline", "ateams", "cmaes", "tpe"):  # the GA first: it sets the budget
+                    ga = results.get((sc, "baseline", seed))
+                    r = results[(sc, m, seed)] = one(m, sc, seed, args, root, ga and ga["evaluations"])
+                    if r["stop_reason"] == "interrupted":
+                        raise SystemExit("interrupted: no table is written (it would mix in a cut run)")
                 for m in METHODS:
                     r = results[(sc, m, seed)]
                     best = r["best"]["objective_min"] if r["best"] else float("nan")
@@ -328,6 +331,7 @@ def main(argv: list[str] | None = None) -> int:
             {
                 f"{k[0]}/{k[1]}/{k[2]}": {
                     "wall_time_s": v["wall_time_s"],
+                    "last_evaluation_s": v["last_evaluation_s"],
                     "evaluations": v["evaluations"],
                     "best": v["best"]["objective_min"] if v["best"] else None,
                     "history": v["history"],

@@ -129,9 +129,8 @@ class StoreService:
             except ParamError as exc:
                 items.append(SubmitItem(error=str(exc)))
         before = self.store.next_job_id
-        accepted = iter(
-            self.store.submit(msg.agent, msg.kind, plans, msg.priority)
-        )  # registers the agent too
+        # submit registers the agent too
+        accepted = iter(self.store.submit(msg.agent, msg.kind, plans, msg.priority))
         out = [it if it is not None else next(accepted) for it in items]
         if self.store.next_job_id != before:  # new work: wake idle workers
             self.session.put(self.keys.queued, b"")

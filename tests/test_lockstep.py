@@ -3,10 +3,16 @@ a seed and an evaluation budget repeats itself exactly, and another seed gives a
 
 from __future__ import annotations
 
+import json
+import os
+import sqlite3
+import subprocess
+from collections import Counter
 from pathlib import Path
 
 from agents.lockstep import lockstep_team
 from agents.run import AGENT_KINDS, run_config
+from tests.helpers import ATEAMS
 
 
 def _run(tmp: Path, name: str, seed: int, kinds: tuple[str, ...] = AGENT_KINDS, **kw: object) -> dict:
@@ -29,15 +35,35 @@ def _trace(result: dict) -> list[tuple]:
     return [*hist, *pool]
 
 
+def _evaluated_by_kind(db: Path) -> Counter:
+    """Distinct evaluations each agent kind caused (the archive credits the first asker)."""
+    with sqlite3.connect(db) as con:
+        return Counter(
+            json.loads(m)["agent"].split("-")[0] for (m,) in con.execute("SELECT member FROM archive")
+        )
+
+
 def test_a_seeded_lockstep_run_repeats_itself_and_uses_every_agent(tmp_path: Path) -> None:
     a = _run(tmp_path, "a", seed=4)
-    b = _run(tmp_path, "b", seed=4)
+    # The same run from the CLI, in another interpreter with another hash seed: nothing may
+    # depend on set or dict order that varies between processes.
+    args = ["--scenario", "scenario1", "--seed", "4", "--budget", "5", "--population-size", "6"]
+    cli = subprocess.run(
+        [*ATEAMS, "run", "--lockstep", *args, "--max-evals", "60", "--out", str(tmp_path / "b")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "PYTHONHASHSEED": "12345"},
+    )
+    assert cli.returncode == 0, cli.stderr
+    b = json.loads((tmp_path / "b" / "result.json").read_text())
     c = _run(tmp_path, "c", seed=5)
     assert a["stop_reason"].startswith("max_evals") and a["evaluations"] == 60
     assert _trace(a) == _trace(b)
     assert _trace(a) != _trace(c)
-    kinds = {s["kind"] for s in a["agents"].values() if s["evaluations_asked"] > 0}
-    assert kinds >= {"constructor", "ga", "nm"}  # the improvers ran, not only the constructor
+    by_kind = _evaluated_by_kind(tmp_path / "a" / "store.sqlite")
+    assert sum(by_kind.values()) == 60
+    assert all(by_kind[k] > 0 for k in ("constructor", "ga", "nm"))  # the improvers evaluated too
     assert len(a["population"]) < a["evaluations"]  # the destroyer removed members
     assert (tmp_path / "a" / "result.json").exists()
 

@@ -87,7 +87,9 @@ def test_constructor_fills_to_n_feasible_within_bounds(space: ParamSpace) -> Non
     c = Constructor(seed=1)
     for _ in range(10):
         c.step(ctx)
-    assert sum(m.feasible for m in ctx.population()) >= 6
+    pop = ctx.population()
+    seeds = [m for m in pop if not m.feasible and m.params[6] == 3.0][:1]  # depot 3's niche seed
+    assert sum(m.feasible for m in pop) >= 6 - len(seeds)
     assert c.proposals(ctx) == []  # full: it waits
     s = load_scenario("scenario1")
     for x in ctx.asked:
@@ -161,6 +163,50 @@ def test_destroyer_spares_the_best_of_each_depot_when_trimming() -> None:
     assert "3 beyond capacity 12" in why
 
 
+def test_destroyer_spares_the_least_infeasible_of_a_depot_without_feasible_plans() -> None:
+    from population_store.ranking import FAILED_DROPPED
+
+    good = [member(f"a{i}", [float(i)] * 4 + [10.0, 20.0, 1.0], 1.0 + i) for i in range(12)]
+    near = member("d3near", [0.5] * 4 + [10.0, 20.0, 3.0], 50.0, feasible=False, dropped=1)
+    far = member("d3far", [0.6] * 4 + [10.0, 20.0, 3.0], 50.0, feasible=False, dropped=9)
+    broken = member("d2failed", [0.7] * 4 + [10.0, 20.0, 2.0], 1.0, feasible=False, dropped=FAILED_DROPPED)
+    drop, why = to_remove(sort_members([*good, near, far, broken]), capacity=12)
+    # Niche of 2 a depot: both depot-3 plans are its least infeasible seeds; a failed one is none.
+    assert "d3near" not in drop and "d3far" not in drop and "d2failed" in drop
+    assert set(drop) == {"d2failed", "a10", "a11"} and "1 infeasible" in why
+
+
+def test_a_duplicate_does_not_hold_a_niche_place() -> None:
+    good = [member(f"a{i}", [float(i)] * 4 + [10.0, 20.0, 1.0], 1.0 + i) for i in range(12)]
+    b = [member(f"b{i}", [0.5 + i] * 4 + [10.0, 20.0, 2.0], 50.0 + i) for i in range(3)]
+    dup = member("b0dup", [0.5] * 4 + [10.0, 20.0, 2.0], 50.001)
+    drop, _ = to_remove(sort_members([*good, *b, dup]), capacity=12)
+    assert "b0dup" in drop and "b1" not in drop and "b2" in drop  # b1 takes the niche place
+
+
+def test_constructor_counts_niche_seeds_as_filled(space: ParamSpace) -> None:
+    ctx = FakeContext(space, lambda x: (sum(x), True), capacity=12)
+    good = [member(f"a{i}", [float(i)] * 4 + [10.0, 20.0, 1.0], 1.0 + i) for i in range(10)]
+    seeds = [
+        member(f"s{i}", [0.5 + i] * 4 + [10.0, 20.0, 3.0], 9.0, feasible=False, dropped=1) for i in range(2)
+    ]
+    ctx.members = {m.key: m for m in good + seeds}
+    assert Constructor(seed=0).proposals(ctx) == []  # 10 feasible + 2 kept seeds fill 12
+    ctx.members.pop("s1")
+    assert len(Constructor(seed=0).proposals(ctx)) == 1
+
+
+def test_ga_mates_are_two_members(space: ParamSpace) -> None:
+    ctx = FakeContext(space, lambda x: (sum(x), True), rng=np.random.default_rng(2))
+    # A child of a plan with itself keeps its waits exactly unless they mutate (80% each); a
+    # blend of the two plans' waits (10 and 40 min) never lands on either exactly.
+    lo = member("lo", [*space.low[:4], 10.0, 10.0, 1.0], 1.0)
+    hi = member("hi", [*space.high[:4], 40.0, 40.0, 3.0], 2.0)
+    ctx.members = {m.key: m for m in (lo, hi)}
+    kids = GAImprover().children(ctx.population(), ctx, n=200)
+    assert not any(x[4] == x[5] and x[4] in (10.0, 40.0) for x in kids)
+
+
 def test_ga_mates_share_a_depot_when_the_pool_allows(space: ParamSpace) -> None:
     ctx = FakeContext(space, lambda x: (sum(x), True), rng=np.random.default_rng(5))
     ones = [member(f"o{i}", [*space.low[:2], *space.low[2:4], 2.0, 2.0, 1.0], float(i)) for i in range(3)]
@@ -189,7 +235,8 @@ def test_nelder_mead_starts_from_unpolished_members_and_other_depots(space: Para
         nm.polished.add(m.key)
         picks.append(m.key)
     assert picks == ["a", "c", "b"]
-    assert nm.choose(sort_members([a, b, c]), rng).key in {"a", "b", "c"}  # then restarts
+    restarts = {nm.choose(sort_members([a, b, c]), np.random.default_rng(i)).key for i in range(20)}
+    assert restarts == {"a", "b", "c"}  # then restarts from any of them
 
 
 def test_baseline_runs_whole_generations_keeps_elites_then_stops(space: ParamSpace) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import sys
 import uuid
 from pathlib import Path
 from typing import Annotated, Any
@@ -286,7 +287,8 @@ def run_cmd(
         bool,
         typer.Option(
             help="one process, the agents in turns, one evaluation at a time: with --seed and "
-            "--max-evals the run repeats itself exactly (--workers is ignored)"
+            "--max-evals the run repeats itself exactly in the deterministic inner mode (not with "
+            "--time-limit or --max-minutes; --workers is ignored)"
         ),
     ] = False,
 ) -> None:
@@ -325,10 +327,21 @@ def run_cmd(
     if lockstep:
         from agents.lockstep import lockstep_team
 
+        _warn_unrepeatable(time_limit, max_minutes)
         result = lockstep_team(cfg, out, evaluator=evaluator)
     else:
         result = run_team(cfg, out, workers, listen, evaluator=evaluator, resume=resume)
     _print_result(result, out)
+
+
+def _warn_unrepeatable(time_limit: float | None, max_minutes: float | None) -> None:
+    """A lockstep run with a clock in it is allowed, but it will not repeat itself: say so."""
+    if time_limit is not None or max_minutes is not None:
+        flag = "--time-limit" if time_limit is not None else "--max-minutes"
+        print(
+            f"ateams: note: with {flag} a --lockstep run depends on timing and will not repeat itself",
+            file=sys.stderr,
+        )
 
 
 def _print_result(result: dict, out: Path) -> None:
@@ -367,8 +380,8 @@ def baseline_cmd(
     lockstep: Annotated[
         bool,
         typer.Option(
-            help="one process, the agents in turns, one evaluation at a time: with --seed and "
-            "--max-evals the run repeats itself exactly (--workers is ignored)"
+            help="one process, one evaluation at a time: with --seed the run repeats itself "
+            "exactly in the deterministic inner mode (--workers is ignored)"
         ),
     ] = False,
 ) -> None:
@@ -394,6 +407,7 @@ def baseline_cmd(
     if lockstep:
         from agents.lockstep import lockstep_team
 
+        _warn_unrepeatable(time_limit, max_minutes)
         result = lockstep_team(cfg, out, ("baseline",), evaluator=evaluator)
     else:
         result = run_team(cfg, out, workers, listen, evaluator=evaluator, agent_kinds=("baseline",))

@@ -1,8 +1,11 @@
-"""Constructor: Latin-hypercube plans until the population holds n feasible members."""
+"""Constructor: Latin-hypercube plans until the population holds n feasible members (a
+depot's niche seeds, kept infeasible by the destroyer, count as filled: else it would sample
+for the whole run, and the destroyer trim every sample again)."""
 
 from __future__ import annotations
 
 from agents.search.base import Context
+from agents.search.destroyer import niche_keys
 
 BATCH = 8
 
@@ -16,8 +19,9 @@ class Constructor:
         self.sampler = qmc.LatinHypercube(d=7, seed=seed)
 
     def proposals(self, ctx: Context) -> list[list[float]]:
-        feasible = sum(m.feasible for m in ctx.population())
-        short = ctx.capacity - feasible
+        pop = ctx.population()
+        filled = {m.key for m in pop if m.feasible} | niche_keys(pop, ctx.capacity)
+        short = ctx.capacity - len(filled)
         if short <= 0:
             return []
         return [ctx.space.from_unit(u) for u in self.sampler.random(min(short, BATCH))]

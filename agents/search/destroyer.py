@@ -5,10 +5,11 @@ from __future__ import annotations
 from agents.search.base import Context
 from agents.search.space import DEPOT
 from population_store.protocol import Member
+from population_store.ranking import FAILED_DROPPED
 
 STOP_TOL_KM = 0.010
 OBJECTIVE_TOL_MIN = 0.01
-NICHE = 2  # the best feasible members of each start depot survive trimming
+NICHE = 2  # the best members of each start depot (feasible first) survive trimming
 
 
 def near_duplicate(a: Member, b: Member) -> bool:
@@ -23,14 +24,16 @@ def near_duplicate(a: Member, b: Member) -> bool:
 
 
 def niche_keys(members: list[Member], capacity: int) -> set[str]:
-    """The best NICHE members of each depot, of a population sorted best first (so feasible
-    ones first, then the least infeasible: the seeds from which the GA may repair a depot whose
-    plans mostly exceed the UGV's energy); fewer in a small pool, so that the niches never
-    take more than half of it."""
+    """The best members of each depot, of a population sorted best first: feasible ones first,
+    then the least infeasible (seeds from which the GA may repair a depot whose plans mostly
+    exceed the UGV's energy); never a failed evaluation. min(NICHE, capacity // 6) a depot, so
+    that the niches never take more than half of the pool."""
     size = min(NICHE, capacity // 6)
     seen: dict[float, int] = {}
     keys = set()
     for m in members:
+        if m.dropped >= FAILED_DROPPED:
+            continue
         if seen.get(m.params[DEPOT], 0) < size:
             seen[m.params[DEPOT]] = seen.get(m.params[DEPOT], 0) + 1
             keys.add(m.key)
@@ -41,9 +44,9 @@ def to_remove(members: list[Member], capacity: int) -> tuple[list[str], str]:
     """Keys to drop from a population sorted best first, and why (the paper's destroyer).
 
     Infeasible members go only once the population holds enough feasible ones to refill it,
-    so the GA always has parents early on. Trimming to capacity spares the best NICHE feasible
-    members of every start depot: the depot decides the basin (model note), and a pool that
-    lost a depot early can never come back to it.
+    so the GA always has parents early on. The niches (niche_keys) are spared from both that
+    and trimming to capacity: the depot decides the basin (model note), and a pool that lost a
+    depot early can never come back to it.
     """
     feasible = [m for m in members if m.feasible]
     drop: list[str] = []
@@ -67,7 +70,7 @@ def to_remove(members: list[Member], capacity: int) -> tuple[list[str], str]:
     if dups:
         reasons.append(f"{dups} duplicate")
     if len(kept) > capacity:
-        spared &= {m.key for m in kept}
+        spared = niche_keys(kept, capacity)  # again: a duplicate must not hold a niche's place
         room = capacity - len(spared)
         worst = []
         for m in kept:

@@ -1,7 +1,7 @@
 """GA improver: tournament selection, blend crossover, Gaussian mutation; the depot is an
-integer gene inherited from a parent or mutated to another depot. Mates share a depot where
-the pool allows: each depot has its own basin (model note), so blending the stops and waits of
-plans from two depots mostly lands between basins."""
+integer gene inherited from a parent or mutated to another depot. The two parents are two
+members, and share a depot where the pool allows: each depot has its own basin (model note),
+so blending the stops and waits of plans from two depots mostly lands between basins."""
 
 from __future__ import annotations
 
@@ -27,9 +27,10 @@ class GAImprover:
         out = []
         for _ in range(n):
             first = self._select(pop, rng)
-            same = [m for m in pop if m.params[DEPOT] == first.params[DEPOT]]
+            others = [m for m in pop if m.key != first.key] or pop
+            same = [m for m in others if m.params[DEPOT] == first.params[DEPOT]]
             a = np.array(first.params)
-            b = np.array(self._select(same if len(same) >= 2 else pop, rng).params)
+            b = np.array(self._select(same or others, rng).params)
             lo, hi = np.minimum(a, b), np.maximum(a, b)
             d = hi - lo
             child = rng.uniform(lo - ALPHA * d, hi + ALPHA * d)

@@ -19,7 +19,8 @@ TOP = 4  # the next best members a polish may start from
 
 
 def start_candidates(feasible: list[Member]) -> list[Member]:
-    """Best overall, then each other depot's best, then the next TOP; sorted best first."""
+    """Of a feasible population sorted best first: the best, then each other depot's best, then
+    the next TOP members not listed yet, in that order."""
     out = feasible[:1]
     for m in feasible:
         if all(m.params[DEPOT] != o.params[DEPOT] for o in out):
