@@ -87,9 +87,7 @@ def test_constructor_fills_to_n_feasible_within_bounds(space: ParamSpace) -> Non
     c = Constructor(seed=1)
     for _ in range(10):
         c.step(ctx)
-    pop = ctx.population()
-    seeds = [m for m in pop if not m.feasible and m.params[6] == 3.0][:1]  # depot 3's niche seed
-    assert sum(m.feasible for m in pop) >= 6 - len(seeds)
+    assert sum(m.feasible for m in ctx.population()) >= 6
     assert c.proposals(ctx) == []  # full: it waits
     s = load_scenario("scenario1")
     for x in ctx.asked:
@@ -184,16 +182,16 @@ def test_a_duplicate_does_not_hold_a_niche_place() -> None:
     assert "b0dup" in drop and "b1" not in drop and "b2" in drop  # b1 takes the niche place
 
 
-def test_constructor_counts_niche_seeds_as_filled(space: ParamSpace) -> None:
+def test_constructor_trickles_while_niche_seeds_hold_places(space: ParamSpace) -> None:
     ctx = FakeContext(space, lambda x: (sum(x), True), capacity=12)
     good = [member(f"a{i}", [float(i)] * 4 + [10.0, 20.0, 1.0], 1.0 + i) for i in range(10)]
     seeds = [
         member(f"s{i}", [0.5 + i] * 4 + [10.0, 20.0, 3.0], 9.0, feasible=False, dropped=1) for i in range(2)
     ]
     ctx.members = {m.key: m for m in good + seeds}
-    assert Constructor(seed=0).proposals(ctx) == []  # 10 feasible + 2 kept seeds fill 12
-    ctx.members.pop("s1")
-    assert len(Constructor(seed=0).proposals(ctx)) == 1
+    assert len(Constructor(seed=0).proposals(ctx)) == 2  # as many as the pool is short of feasible
+    ctx.members.update({f"f{i}": member(f"f{i}", [2.0 + i] * 4 + [10.0, 20.0, 2.0], 30.0) for i in range(2)})
+    assert Constructor(seed=0).proposals(ctx) == []
 
 
 def test_ga_mates_are_two_members(space: ParamSpace) -> None:

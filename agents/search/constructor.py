@@ -1,11 +1,15 @@
-"""Constructor: Latin-hypercube plans until the population holds n feasible members (a
-depot's niche seeds, kept infeasible by the destroyer, count as filled: else it would sample
-for the whole run, and the destroyer trim every sample again)."""
+"""Constructor: Latin-hypercube plans until the population holds n feasible members.
+
+A depot's niche seeds, which the destroyer keeps while that depot has no feasible plan, do not
+count: while they hold places, the constructor goes on sampling as many plans as the pool is
+short of feasible ones (a trickle of one or two a step), fresh starts for the GA. On scenario 1,
+where depot 3 never yields a feasible plan and depot 1 rarely does but holds the best ones, that
+trickle is what finds depot 1 (measured: with the seeds counted as filled, 3 of 4 seeds stayed
+on depot 2)."""
 
 from __future__ import annotations
 
 from agents.search.base import Context
-from agents.search.destroyer import niche_keys
 
 BATCH = 8
 
@@ -19,9 +23,7 @@ class Constructor:
         self.sampler = qmc.LatinHypercube(d=7, seed=seed)
 
     def proposals(self, ctx: Context) -> list[list[float]]:
-        pop = ctx.population()
-        filled = {m.key for m in pop if m.feasible} | niche_keys(pop, ctx.capacity)
-        short = ctx.capacity - len(filled)
+        short = ctx.capacity - sum(m.feasible for m in ctx.population())
         if short <= 0:
             return []
         return [ctx.space.from_unit(u) for u in self.sampler.random(min(short, BATCH))]
