@@ -235,6 +235,9 @@ def bars(results: dict, scenarios: list[str], seeds: list[int]) -> list[str]:
 
 
 def draw(results: dict, scenario: str, out: Path) -> None:
+    """Best objective against wall time and evaluations, a line a method and seed to the run's
+    last evaluation; the objective on a log scale, so the last few minutes of gap (where the
+    methods differ) show."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -242,28 +245,43 @@ def draw(results: dict, scenario: str, out: Path) -> None:
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.5))
     colours = dict(zip(METHODS, ("tab:green", "tab:purple", "tab:orange", "tab:blue"), strict=True))
-    for (sc, m, seed), r in sorted(results.items()):
+    labelled: set[str] = set()
+    for (sc, m, _seed), r in sorted(results.items()):
         if sc != scenario or not r["history"]:
             continue
-        h = r["history"]
+        end = {"t_s": r.get("last_evaluation_s", 0.0), "evaluations": r["evaluations"]}
+        h = [*r["history"], {**r["history"][-1], **{k: max(v, r["history"][-1][k]) for k, v in end.items()}}]
         for ax, key in ((a1, "t_s"), (a2, "evaluations")):
             ax.step(
                 [x[key] for x in h],
                 [x["objective_min"] for x in h],
                 where="post",
                 color=colours[m],
-                alpha=0.8,
-                label=f"{m} seed {seed}",
+                alpha=0.7,
+                label=m if m not in labelled else None,
             )
-    for ax, label in ((a1, "wall time (s)"), (a2, "evaluations")):
+        labelled.add(m)
+    for ax, label in ((a1, "wall time on the store's clock (s)"), (a2, "evaluations")):
         ax.set_xlabel(label)
-        ax.set_ylabel("best objective (min)")
-        ax.grid(alpha=0.3)
-    a1.legend(fontsize=7)
+        ax.set_ylabel("best objective (min, log scale)")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
+    a1.legend(fontsize=8, title="one line a seed")
     fig.suptitle(f"{scenario}: best objective of each method and seed")
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
+
+
+def redraw(path: Path, out: Path, prefix: str = "") -> None:
+    """The pictures again from a compare JSON (its per-run histories), without running."""
+    runs = json.loads(path.read_text())
+    results = {}
+    for k, v in runs.items():
+        sc, method, seed = k.split("/")
+        results[(sc, method, int(seed))] = v
+    for sc in sorted({k[0] for k in results}):
+        draw(results, sc, out / f"{prefix}convergence_{sc}.png")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -276,7 +294,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--generations", type=int, default=11)
     ap.add_argument("--inner-budget", type=int, default=30, help="the inner solver's deterministic budget")
     ap.add_argument("--out", type=Path, default=Path("bench/results"))
+    ap.add_argument(
+        "--redraw", action="store_true", help="only draw the pictures again from the JSON in --out"
+    )
     args = ap.parse_args(argv)
+    if args.redraw:
+        name = "compare_quick" if args.quick else "compare"
+        redraw(args.out / f"{name}.json", args.out, "quick_" if args.quick else "")
+        return 0
     if args.quick:
         args.scenarios, args.seeds, args.population, args.generations, args.inner_budget = (
             ["scenario3"],
