@@ -164,11 +164,5 @@ def lockstep_team(
             interrupted = True
             print("interrupted: the result so far is kept", file=sys.stderr)
     result = build_result(db, time.monotonic() - started, interrupted)
-    if progress:
-        print(
-            f"lockstep: {result['evaluations']} evaluations, {result['wall_time_s']:.0f} s, "
-            f"{result['stop_reason']}",
-            flush=True,
-        )
     (out / "result.json").write_text(json.dumps(result, indent=2) + "\n")
     return result
