@@ -14,16 +14,14 @@ objective, feasible rate (of evaluated plans), and the wall time and evaluations
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import json
 import math
 import statistics
-import sys
 import tempfile
 from pathlib import Path
 
 from agents.run import run_config, run_team
-from bench.machine import describe_machine
+from bench.machine import report_header
 from population_store.protocol import RunConfig
 from scenarios import load_scenario
 
@@ -333,14 +331,10 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     for sc in args.scenarios:
         draw(results, sc, args.out / f"{'quick_' if args.quick else ''}convergence_{sc}.png")
-    cmd = " ".join(["python -m bench.compare", *(argv if argv is not None else sys.argv[1:])])
+    title = f"A-Teams against the GA baseline and Optuna{' (quick mode)' if args.quick else ''}"
     text = "\n".join(
         [
-            f"# A-Teams against the GA baseline and Optuna{' (quick mode)' if args.quick else ''}",
-            "",
-            f"- date: {dt.date.today().isoformat()}",
-            f"- machine: {describe_machine()}",
-            f"- command: `{cmd}`",
+            *report_header(title, "bench.compare", argv),
             f"- scenarios {args.scenarios}, seeds {args.seeds}, {args.workers} workers, "
             f"population {args.population}, "
             f"GA generations {args.generations}, inner solver deterministic budget {args.inner_budget}",

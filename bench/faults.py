@@ -9,13 +9,12 @@ fails otherwise), so a pass is a row of zeros; a failure is reported with its te
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import re
 import subprocess
 import sys
 from pathlib import Path
 
-from bench.machine import describe_machine, write_report
+from bench.machine import report_header, write_report
 
 F, T, P = "tests/test_faults.py::", "tests/test_team.py::", "tests/test_protocol.py::"
 TESTS = {
@@ -62,13 +61,8 @@ def main(argv: list[str] | None = None) -> int:
                 else:
                     failures[m.group(2)].append(f"run {i + 1}: {line[:200]}")
         print(f"round {i + 1}/{args.repeat}: {sum(passes.values())} passes so far", flush=True)
-    cmd = " ".join(["python -m bench.faults", *(argv if argv is not None else sys.argv[1:])])
     lines = [
-        "# Faults and bad input",
-        "",
-        f"- date: {dt.date.today().isoformat()}",
-        f"- machine: {describe_machine()}",
-        f"- command: `{cmd}`",
+        *report_header("Faults and bad input", "bench.faults", argv),
         "- each test runs real processes on loopback and asserts that no acknowledged result and no job "
         "was lost and nothing was recorded twice (one archive row and one done job per plan); a test "
         "that passed is a row of zeros",

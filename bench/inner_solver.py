@@ -13,14 +13,12 @@ solves are then timed one at a time, alone on the machine.
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import statistics
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from bench.machine import describe_machine
+from bench.machine import report_header
 from bench.plans import random_plans
 from inner_solver import evaluate
 from scenarios import builtin_names, load_scenario
@@ -85,20 +83,18 @@ def main(argv: list[str] | None = None) -> int:
             f"T_UAV {ev.uav.travel_time_min:7.2f} (ref {ref_t:7.2f}) repeat={same}",
             flush=True,
         )
-    report = render(rows, args, " ".join(["python -m bench.inner_solver", *(argv or sys.argv[1:])]))
+    report = render(rows, args, argv)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(report)
     print(report)
     return 0
 
 
-def render(rows: list[dict], args: argparse.Namespace, command: str) -> str:
+def render(rows: list[dict], args: argparse.Namespace, argv: list[str] | None) -> str:
     lines = [
-        "# Inner solver: default settings against a reference solve",
-        "",
-        f"- date: {dt.date.today().isoformat()}",
-        f"- machine: {describe_machine()}",
-        f"- command: `{command}`",
+        *report_header(
+            "Inner solver: default settings against a reference solve", "bench.inner_solver", argv
+        ),
         f"- plans: {args.plans} seeded random plans per scenario (seed {args.seed} * 100 + scenario "
         "index), uniform in the parameter box, waits and depot",
         f"- default: {SolverSettings().mode} mode, budget {SolverSettings().budget} solutions, "

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import datetime as dt
 import os
 import platform
+import sys
 from pathlib import Path
 
 
@@ -18,6 +20,19 @@ def describe_machine() -> str:
     except OSError:
         pass
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, {platform.system()}"
+
+
+def report_header(title: str, module: str, argv: list[str] | None) -> list[str]:
+    """The first lines of every benchmark report: title, date, machine, and the command that
+    made it (``python -m MODULE`` with the arguments given)."""
+    cmd = " ".join([f"python -m {module}", *(argv if argv is not None else sys.argv[1:])])
+    return [
+        f"# {title}",
+        "",
+        f"- date: {dt.date.today().isoformat()}",
+        f"- machine: {describe_machine()}",
+        f"- command: `{cmd}`",
+    ]
 
 
 def write_report(out: Path, lines: list[str]) -> None:

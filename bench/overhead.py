@@ -14,11 +14,9 @@
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import itertools
 import sqlite3
 import statistics
-import sys
 import tempfile
 import threading
 import time
@@ -27,7 +25,7 @@ from pathlib import Path
 import zenoh
 
 from agents.run import Team, free_port
-from bench.machine import describe_machine, write_report
+from bench.machine import report_header, write_report
 from bench.plans import random_plans
 from population_store.bus import BusOptions, Keys, open_session, request, request_retry
 from population_store.protocol import ConfigRequest, RunConfig, Stats, SubmitReply, SubmitRequest, decode
@@ -184,13 +182,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"submissions: {s['per_s']:.0f}/s with {s['clients']} client(s)", flush=True)
         scale = worker_scaling(root, args.real)
         print(f"real evaluator: 1 worker {scale['one']:.2f}/s, 2 workers {scale['two']:.2f}/s", flush=True)
-    cmd = " ".join(["python -m bench.overhead", *(argv if argv is not None else sys.argv[1:])])
     lines = [
-        "# Bus and store overhead",
-        "",
-        f"- date: {dt.date.today().isoformat()}",
-        f"- machine: {describe_machine()}",
-        f"- command: `{cmd}`",
+        *report_header("Bus and store overhead", "bench.overhead", argv),
         "- every process real, on loopback: a Python zenoh router, the SQLite store (WAL, a commit "
         "per command), workers",
         "",

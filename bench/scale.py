@@ -14,16 +14,14 @@
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import itertools
-import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 
 from agents.process import BusContext, Stopped
-from bench.machine import describe_machine, write_report
+from bench.machine import report_header, write_report
 from bench.overhead import Harness
 from bench.plans import random_plans
 from scenarios import load_scenario
@@ -137,13 +135,8 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"scale {n}: {scale[-1]['per_s']:.2f}/s, efficiency {scale[-1]['efficiency']:.3f}", flush=True
             )
-    cmd = " ".join(["python -m bench.scale", *(argv if argv is not None else sys.argv[1:])])
     lines = [
-        "# Load and scale",
-        "",
-        f"- date: {dt.date.today().isoformat()}",
-        f"- machine: {describe_machine()}",
-        f"- command: `{cmd}`",
+        *report_header("Load and scale", "bench.scale", argv),
         "",
         f"## Load: {load['agents']} synthetic agents, {load['workers']} workers, trivial evaluator, "
         f"{load['seconds']:.0f} s",
