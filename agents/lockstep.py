@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.run import AGENT_KINDS, Progress, _interrupt, build_result
-from agents.search import AGENTS, Agent, ParamSpace
+from agents.search import Agent, ParamSpace, make_agent
 from agents.worker import evaluate_safely, make_evaluator
 from inner_solver import canonical_plan
 from inner_solver.plan import ParamError
@@ -42,13 +42,13 @@ class LocalContext:
         scenario: Scenario,
         kind: str,
         agent_id: str,
-        seed: int,
+        rng: np.random.Generator,
         evaluate: Callable[[str, list[float]], dict],
     ) -> None:
         self.store, self.scenario, self.kind, self.agent_id = store, scenario, kind, agent_id
         self.space = ParamSpace.of(scenario)
         self.capacity = store.config.population_size
-        self.rng = np.random.default_rng([seed, sum(map(ord, kind))])  # as run_agent seeds it
+        self.rng = rng
         self._evaluate = evaluate
 
     def population(self) -> list[Member]:
@@ -104,10 +104,8 @@ def run_lockstep(
         evaluate = make_evaluator(evaluator, config.scenario)
         team: list[tuple[Agent, LocalContext]] = []
         for i, kind in enumerate(kinds):
-            agent = AGENTS[kind](config.seed)
-            if hasattr(agent, "configure"):
-                agent.configure(config)
-            ctx = LocalContext(store, scenario, kind, f"{kind}-{i}", config.seed, evaluate)
+            agent, rng = make_agent(kind, config.seed, config)
+            ctx = LocalContext(store, scenario, kind, f"{kind}-{i}", rng, evaluate)
             team.append((agent, ctx))
         idle = 0
         while not store.stopped:

@@ -14,7 +14,7 @@ import uuid
 import numpy as np
 import zenoh
 
-from agents.search import AGENTS, ParamSpace
+from agents.search import ParamSpace, make_agent
 from population_store.bus import BusOptions, Keys, open_session, request_retry
 from population_store.protocol import (
     ConfigRequest,
@@ -219,11 +219,8 @@ def run_agent(
     with open_session(opts) as session:
         ctx = BusContext(session, run, kind, agent_id, seed if seed is not None else 0)
         base_seed = ctx.config.seed if seed is None else seed
-        ctx.rng = np.random.default_rng([base_seed, sum(map(ord, kind))])
-        agent = AGENTS[kind](base_seed)
+        agent, ctx.rng = make_agent(kind, base_seed, ctx.config)
         ctx.priority = getattr(agent, "priority", 0)
-        if hasattr(agent, "configure"):
-            agent.configure(ctx.config)
         log.info("%s joined run %s", agent_id, run)
         try:
             while True:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import numpy as np
+
 from agents.search.base import Agent, Context, penalised
 from agents.search.baseline import BaselineGA
 from agents.search.constructor import Constructor
@@ -11,6 +13,7 @@ from agents.search.destroyer import Destroyer, to_remove
 from agents.search.ga import GAImprover
 from agents.search.nelder_mead import NelderMeadImprover
 from agents.search.space import ParamSpace
+from population_store.protocol import RunConfig
 
 AGENTS: dict[str, Callable[[int], Agent]] = {
     "constructor": lambda seed: Constructor(seed),
@@ -20,4 +23,14 @@ AGENTS: dict[str, Callable[[int], Agent]] = {
     "baseline": lambda seed: BaselineGA(seed),
 }
 
-__all__ = ["AGENTS", "Agent", "Context", "ParamSpace", "penalised", "to_remove"]
+
+def make_agent(kind: str, seed: int, config: RunConfig) -> tuple[Agent, np.random.Generator]:
+    """An agent of ``kind`` set up for the run, and the random generator its context gets:
+    one recipe for the bus process and the lockstep team, so both draw the same numbers."""
+    agent = AGENTS[kind](seed)
+    if hasattr(agent, "configure"):
+        agent.configure(config)
+    return agent, np.random.default_rng([seed, sum(map(ord, kind))])
+
+
+__all__ = ["AGENTS", "Agent", "Context", "ParamSpace", "make_agent", "penalised", "to_remove"]
