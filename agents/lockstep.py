@@ -29,7 +29,7 @@ from scenarios import Scenario
 log = logging.getLogger(__name__)
 
 WORKER = "lockstep-worker"
-STALLED_TURNS = 3  # whole rounds of turns without a new evaluation or removal: stop
+STALLED_TURNS = 3  # rounds of turns (a turn each) without a new evaluation or removal: stop
 
 
 class LocalContext:
@@ -95,7 +95,12 @@ def run_lockstep(
     evaluator: str = "inner",
     on_turn: Callable[[SqliteStore], None] | None = None,
 ) -> Path:
-    """Run the agents of ``kinds`` in turns until the store stops the run; returns the database."""
+    """Run the agents of ``kinds`` in turns until the store stops the run; returns the database.
+
+    The next turn goes to the agent that has had the fewest evaluations, as workers shared
+    among the agents would give them: with a turn each in a fixed order, the polish (40
+    evaluations a step) took about 85% of a run's evaluations and the GA (4 a step) under 10%
+    (measured on scenario 3), unlike any asynchronous run."""
     out.mkdir(parents=True, exist_ok=True)
     db = out / "store.sqlite"
     store = SqliteStore(db, config)
@@ -107,17 +112,24 @@ def run_lockstep(
             agent, rng = make_agent(kind, config.seed, config)
             ctx = LocalContext(store, scenario, kind, f"{kind}-{i}", rng, evaluate)
             team.append((agent, ctx))
+        clock = [0] * len(team)  # evaluations each agent has had, or waited for
         idle = 0
         while not store.stopped:
+            i = min(range(len(team)), key=lambda j: (clock[j], j))  # the least served goes next
+            agent, ctx = team[i]
             before = (store.evaluated, store.seq)
-            for agent, ctx in team:
-                agent.step(ctx)
-                if store.stopped:
-                    break
+            agent.step(ctx)
+            spent = store.evaluated - before[0]
+            # An agent that had nothing to do waits until another has had one evaluation more.
+            clock[i] = (
+                clock[i] + spent
+                if spent
+                else min((c for j, c in enumerate(clock) if j != i), default=clock[i]) + 1
+            )
             if on_turn is not None:
                 on_turn(store)
             idle = idle + 1 if (store.evaluated, store.seq) == before else 0
-            if idle >= STALLED_TURNS:
+            if idle >= STALLED_TURNS * len(team):
                 store.stop(f"stalled: {STALLED_TURNS} rounds of turns without new work")
     finally:
         store.close()

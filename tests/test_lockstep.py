@@ -18,7 +18,7 @@ from tests.helpers import ATEAMS
 def _run(tmp: Path, name: str, seed: int, kinds: tuple[str, ...] = AGENT_KINDS, **kw: object) -> dict:
     cfg = run_config(
         f"lock-{name}",
-        "scenario1",
+        "scenario3",
         {"mode": "deterministic", "budget": 5},
         seed=seed,
         population_size=6,
@@ -47,7 +47,7 @@ def test_a_seeded_lockstep_run_repeats_itself_and_uses_every_agent(tmp_path: Pat
     a = _run(tmp_path, "a", seed=4)
     # The same run from the CLI, in another interpreter with another hash seed: nothing may
     # depend on set or dict order that varies between processes.
-    args = ["--scenario", "scenario1", "--seed", "4", "--budget", "5", "--population-size", "6"]
+    args = ["--scenario", "scenario3", "--seed", "4", "--budget", "5", "--population-size", "6"]
     cli = subprocess.run(
         [*ATEAMS, "run", "--lockstep", *args, "--max-evals", "60", "--out", str(tmp_path / "b")],
         capture_output=True,
@@ -72,3 +72,13 @@ def test_the_lockstep_baseline_runs_its_generations_and_stops(tmp_path: Path) ->
     r = _run(tmp_path, "ga", seed=1, kinds=("baseline",), generations=2, rounds=10**6)
     assert r["stop_reason"].startswith("baseline: 2 generations of 6")
     assert r["evaluations"] <= 12
+
+
+def test_lockstep_turns_share_the_evaluations_as_workers_would(tmp_path: Path) -> None:
+    # The scheduling is under test, not the solver: the stand-in evaluator is enough. With a
+    # turn each in a fixed order the polish (40 evaluations a step) took about 85%.
+    cfg = run_config("share", "scenario3", seed=1, population_size=30, max_evals=400, rounds=10**6)
+    lockstep_team(cfg, tmp_path / "a", evaluator="sleep:0", progress=False)
+    by_kind = _evaluated_by_kind(tmp_path / "a" / "store.sqlite")
+    assert sum(by_kind.values()) == 400
+    assert 0.35 * 400 <= by_kind["nm"] <= 0.65 * 400 and 0.35 * 400 <= by_kind["ga"] <= 0.65 * 400
