@@ -127,25 +127,28 @@ def test_nelder_mead_improves_from_the_best_and_holds_the_depot(space: ParamSpac
     assert len(ctx.asked) <= 45
 
 
+SPAN = np.array([1.0, 1.0, 1.0, 1.0, 48.0, 48.0, 2.0])  # each gene's range, for the destroyer
+
+
 def test_destroyer_rules() -> None:
     p = [1.0, 2.0, 3.0, 4.0, 10.0, 20.0, 1.0]
     near = [1.005, 2.0, 3.0, 4.005, 10.0, 20.0, 1.0]
-    other_wait = [1.0, 2.0, 3.0, 4.0, 11.0, 20.0, 1.0]
+    other_wait = [1.0, 2.0, 3.0, 4.0, 20.0, 20.0, 1.0]
     pop = sort_members(
         [
             member("a", p, 5.0),
-            member("a2", near, 5.005),  # same objective, stops within 10 m, same waits: duplicate
-            member("b", other_wait, 5.0),  # different wait: kept
+            member("a2", near, 5.005),  # within 5% of every range: crowded out by a
+            member("b", other_wait, 5.0),  # a wait 10 min (21% of its range) away: kept
             member("c", [9.0] * 6 + [2.0], 7.0),
             member("bad", [9.0] * 6 + [3.0], 1.0, feasible=False, dropped=2),
         ]
     )
-    drop, why = to_remove(pop, capacity=2)
+    drop, why = to_remove(pop, capacity=2, span=SPAN)
     assert set(drop) == {"bad", "a2", "c"}
-    assert "1 infeasible" in why and "1 duplicate" in why and "beyond capacity 2" in why
+    assert "1 infeasible" in why and "1 crowded" in why and "beyond capacity 2" in why
     # With too few feasible members, infeasible ones stay so the GA has parents.
     few = sort_members([member("a", p, 5.0), member("bad", [*p[:6], 3.0], 1.0, feasible=False, dropped=1)])
-    assert to_remove(few, capacity=5)[0] == []
+    assert to_remove(few, capacity=5, span=SPAN)[0] == []
 
 
 def test_destroyer_spares_the_best_of_each_depot_when_trimming() -> None:
@@ -156,7 +159,7 @@ def test_destroyer_spares_the_best_of_each_depot_when_trimming() -> None:
         member("b1", [0.7] * 4 + [10.0, 20.0, 2.0], 51.0),
     ]
     pop += [member("c0", [0.9] * 4 + [10.0, 20.0, 3.0], 60.0)]
-    drop, why = to_remove(sort_members(pop), capacity=12)
+    drop, why = to_remove(sort_members(pop), capacity=12, span=SPAN)
     assert set(drop) == {"a9", "a10", "a11"}  # the two depot-2 and the one depot-3 plans survive
     assert "3 beyond capacity 12" in why
 
@@ -168,17 +171,29 @@ def test_destroyer_spares_the_least_infeasible_of_a_depot_without_feasible_plans
     near = member("d3near", [0.5] * 4 + [10.0, 20.0, 3.0], 50.0, feasible=False, dropped=1)
     far = member("d3far", [0.6] * 4 + [10.0, 20.0, 3.0], 50.0, feasible=False, dropped=9)
     broken = member("d2failed", [0.7] * 4 + [10.0, 20.0, 2.0], 1.0, feasible=False, dropped=FAILED_DROPPED)
-    drop, why = to_remove(sort_members([*good, near, far, broken]), capacity=12)
+    drop, why = to_remove(sort_members([*good, near, far, broken]), capacity=12, span=SPAN)
     # Niche of 2 a depot: both depot-3 plans are its least infeasible seeds; a failed one is none.
     assert "d3near" not in drop and "d3far" not in drop and "d2failed" in drop
     assert set(drop) == {"d2failed", "a10", "a11"} and "1 infeasible" in why
+
+
+def test_a_polish_trail_is_cleared_to_its_best() -> None:
+    # Ten plans a few metres and a minute apart on one depot (a polish's trail), each better
+    # than the last; one plan with the same genes on another depot; one 10% of a range away.
+    trail = [
+        member(f"t{i}", [1.0 + 0.004 * i, 2.0, 3.0, 4.0, 10.0 + i % 2, 20.0, 1.0], 5.0 + i) for i in range(10)
+    ]
+    other_depot = member("d2", [1.0, 2.0, 3.0, 4.0, 10.0, 20.0, 2.0], 30.0)
+    apart = member("apart", [1.1, 2.0, 3.0, 4.0, 10.0, 20.0, 1.0], 20.0)
+    drop, why = to_remove(sort_members([*trail, other_depot, apart]), capacity=30, span=SPAN)
+    assert set(drop) == {f"t{i}" for i in range(1, 10)} and "9 crowded" in why
 
 
 def test_a_duplicate_does_not_hold_a_niche_place() -> None:
     good = [member(f"a{i}", [float(i)] * 4 + [10.0, 20.0, 1.0], 1.0 + i) for i in range(12)]
     b = [member(f"b{i}", [0.5 + i] * 4 + [10.0, 20.0, 2.0], 50.0 + i) for i in range(3)]
     dup = member("b0dup", [0.5] * 4 + [10.0, 20.0, 2.0], 50.001)
-    drop, _ = to_remove(sort_members([*good, *b, dup]), capacity=12)
+    drop, _ = to_remove(sort_members([*good, *b, dup]), capacity=12, span=SPAN)
     assert "b0dup" in drop and "b1" not in drop and "b2" in drop  # b1 takes the niche place
 
 

@@ -1,26 +1,31 @@
-"""Destroyer: drops infeasible and duplicate members and trims the population to capacity."""
+"""Destroyer: drops infeasible and crowded members and trims the population to capacity."""
 
 from __future__ import annotations
+
+import numpy as np
 
 from agents.search.base import Context
 from agents.search.space import DEPOT
 from population_store.protocol import Member
 from population_store.ranking import FAILED_DROPPED
 
-STOP_TOL_KM = 0.010
-OBJECTIVE_TOL_MIN = 0.01
+CROWD = 0.05  # of each gene's range: plans this close share a niche, and only its best stays
 NICHE = 2  # the best members of each start depot (feasible first) survive trimming
 
 
-def near_duplicate(a: Member, b: Member) -> bool:
-    """Same objective within 0.01 min, stops within 10 m, waits and depot equal."""
-    pa, pb = a.params, b.params
-    return (
-        abs(a.objective_min - b.objective_min) <= OBJECTIVE_TOL_MIN
-        and ((pa[0] - pb[0]) ** 2 + (pa[1] - pb[1]) ** 2) ** 0.5 <= STOP_TOL_KM
-        and ((pa[2] - pb[2]) ** 2 + (pa[3] - pb[3]) ** 2) ** 0.5 <= STOP_TOL_KM
-        and pa[4:] == pb[4:]
-    )
+def same_niche(a: Member, b: Member, span: np.ndarray) -> bool:
+    """Same depot, and each stop coordinate and wait within CROWD of its range of the other's.
+
+    This is clearing (Petrowski 1996), not only duplicate removal: a polish leaves a trail of
+    plans a few metres or a minute apart, each a little better than the last, and with a pool
+    sorted best first that trail took the whole pool (measured on scenario 3: 26 of 31 members
+    within 0.12 min, all one plateau), so the GA bred only from it and the run converged there.
+    Clearing keeps the best of the trail and leaves the rest of the pool to other basins (the
+    constructor refills it with fresh plans)."""
+    pa, pb = np.asarray(a.params), np.asarray(b.params)
+    if pa[DEPOT] != pb[DEPOT]:
+        return False
+    return bool(np.all(np.abs(pa[:DEPOT] - pb[:DEPOT]) <= CROWD * span[:DEPOT] + 1e-9))
 
 
 def niche_keys(members: list[Member], capacity: int) -> set[str]:
@@ -40,8 +45,10 @@ def niche_keys(members: list[Member], capacity: int) -> set[str]:
     return keys
 
 
-def to_remove(members: list[Member], capacity: int) -> tuple[list[str], str]:
-    """Keys to drop from a population sorted best first, and why (the paper's destroyer).
+def to_remove(members: list[Member], capacity: int, span: np.ndarray) -> tuple[list[str], str]:
+    """Keys to drop from a population sorted best first, and why (the paper's destroyer):
+    infeasible members, all but the best of each niche (same_niche; ``span`` is each gene's
+    range), and the worst beyond capacity.
 
     Infeasible members go only once the population holds enough feasible ones to refill it,
     so the GA always has parents early on. The niches (niche_keys) are spared from both that
@@ -62,13 +69,13 @@ def to_remove(members: list[Member], capacity: int) -> tuple[list[str], str]:
     for m in members:
         if m.key in drop:
             continue
-        if any(near_duplicate(m, k) for k in kept):
+        if any(same_niche(m, k, span) for k in kept):
             drop.append(m.key)
             dups += 1
         else:
             kept.append(m)
     if dups:
-        reasons.append(f"{dups} duplicate")
+        reasons.append(f"{dups} crowded")
     if len(kept) > capacity:
         spared = niche_keys(kept, capacity)  # again: a duplicate must not hold a niche's place
         room = capacity - len(spared)
@@ -89,7 +96,7 @@ class Destroyer:
     kind = "destroyer"
 
     def step(self, ctx: Context) -> None:
-        keys, reason = to_remove(ctx.population(), ctx.capacity)
+        keys, reason = to_remove(ctx.population(), ctx.capacity, ctx.space.span)
         if keys:
             ctx.remove(keys, reason)
         ctx.wait_for_change(1.0)
