@@ -7,7 +7,7 @@ only need plans or evaluation types (the store, a sleeping worker) start fast.
 from typing import Any
 
 from inner_solver.evaluation import Evaluation, RouteNode, rank_key, rank_tuple
-from inner_solver.plan import PARAM_NAMES, ParamError, Plan, canonical_plan, parse_params
+from inner_solver.plan import PARAM_NAMES, ParamError, Plan, canonical_plan, params_of_key, parse_params
 
 
 def __getattr__(name: str) -> Any:
@@ -26,6 +26,7 @@ __all__ = [
     "RouteNode",
     "canonical_plan",
     "evaluate",
+    "params_of_key",
     "parse_params",
     "rank_key",
     "rank_tuple",

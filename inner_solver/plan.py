@@ -9,6 +9,7 @@ cache keys), and a canonical plan is always a valid input.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -46,6 +47,25 @@ class Plan:
             f"{s1.branch}@{round(s1.s_km * 1000)},{s2.branch}@{round(s2.s_km * 1000)}"
             f",w{self.wait1_min},w{self.wait2_min},d{self.depot}"
         )
+
+
+KEY_RE = re.compile(r"(\w+)@(\d+),(\w+)@(\d+),w(\d+),w(\d+),d([123])")
+
+
+def params_of_key(scenario: Scenario, key: str) -> list[float]:
+    """The canonical parameters of a plan's key (the inverse of ``Plan.key``), so a plan
+    named in a history or a log can be evaluated again."""
+    m = KEY_RE.fullmatch(key)
+    if m is None:
+        raise ParamError(f"plan key {key!r}: expected BRANCH@M,BRANCH@M,wW1,wW2,dD")
+    b1, m1, b2, m2, w1, w2, depot = m.groups()
+    for i, (b, rng) in enumerate(((b1, scenario.stop1), (b2, scenario.stop2))):
+        if b != rng.branch:
+            raise ParamError(f"plan key {key!r}: stop {i + 1} is on {rng.branch}, not {b}")
+    net = scenario.network
+    x1, y1 = net.xy(RoadPos(b1, int(m1) / 1000))
+    x2, y2 = net.xy(RoadPos(b2, int(m2) / 1000))
+    return [x1, y1, x2, y2, float(w1), float(w2), float(depot)]
 
 
 def parse_params(text: str) -> list[float]:

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from inner_solver import ParamError, canonical_plan, parse_params
+from inner_solver import ParamError, canonical_plan, params_of_key, parse_params
 from scenarios import load_scenario
 
 # The paper's Table I corners, rounded to 10 m: accepted thanks to the box margin.
@@ -54,6 +54,20 @@ def test_canonical_plan_is_a_fixed_point(fx, fy, gx, gy, w1, w2, depot, name) ->
     raw = [a + fx * (b - a), c + fy * (d - c), e + gx * (f - e), g + gy * (h - g), w1, w2, depot]
     plan = canonical_plan(s, raw)
     assert canonical_plan(s, list(plan.params)) == plan
+    assert canonical_plan(s, params_of_key(s, plan.key)).key == plan.key  # a key names its plan
+
+
+@pytest.mark.parametrize(
+    ("key", "message"),
+    [
+        ("b1@1413,b2@11280,w20,w20", "expected BRANCH@M"),
+        ("b1@1413,b2@11280,w20,w20,d4", "expected BRANCH@M"),
+        ("b2@1413,b2@11280,w20,w20,d1", "stop 1 is on b1, not b2"),
+    ],
+)
+def test_a_bad_key_is_named(key: str, message: str) -> None:
+    with pytest.raises(ParamError, match=message):
+        params_of_key(load_scenario("scenario1"), key)
 
 
 @pytest.mark.parametrize(
