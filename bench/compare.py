@@ -18,12 +18,13 @@ import json
 import math
 import statistics
 import tempfile
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from agents.run import run_config, run_team
-from bench.machine import report_header
+from bench.machine import report_header, write_report
 from population_store.protocol import RunConfig
-from scenarios import load_scenario
+from scenarios import Scenario, load_scenario
 
 METHODS = ("ateams", "baseline", "cmaes", "tpe")
 
@@ -174,12 +175,14 @@ def _median(xs: list[float]) -> float:
     return statistics.median(xs) if xs else math.nan
 
 
-def bars(results: dict, scenarios: list[str], seeds: list[int]) -> list[str]:
+def bars(
+    results: dict, scenarios: list[str], seeds: list[int], title: str = "The bars, judged from these runs"
+) -> list[str]:
     """The issue's three bars, judged from the figures (medians over seeds; a seed that never
     reaches counts as infinitely slow), with the per-seed counts beside them. Times are on the
     store's clock, which starts when the run is created (start-up counts, for both): A-Teams'
     time to reach against the GA's time of its last evaluation (its teardown does not count)."""
-    lines = ["## The bars, judged from these runs", ""]
+    lines = [f"## {title}", ""]
     ok1 = ok2 = ok3 = True
     judged = 0
     rows = [
@@ -232,6 +235,87 @@ def bars(results: dict, scenarios: list[str], seeds: list[int]) -> list[str]:
     return lines
 
 
+def _last(r: dict) -> float:
+    """The final best of a run from its history (the feasible improvements)."""
+    return r["history"][-1]["objective_min"] if r["history"] else math.inf
+
+
+_SCENARIOS: dict[tuple[str, int], Scenario] = {}
+
+
+def _reevaluate(job: tuple[str, str, int]) -> float:
+    """One plan of a history solved again with a larger inner budget: its objective, or inf."""
+    from inner_solver import evaluate, params_of_key
+
+    name, key, budget = job
+    if (name, budget) not in _SCENARIOS:
+        sc = load_scenario(name)
+        solver = sc.solver.model_copy(update={"mode": "deterministic", "budget": budget})
+        _SCENARIOS[(name, budget)] = sc.model_copy(update={"solver": solver})
+    sc = _SCENARIOS[(name, budget)]
+    e = evaluate(sc, params_of_key(sc, key))
+    return e.objective_min if e.feasible else math.inf
+
+
+def reverify(results: dict, budget: int, processes: int) -> dict:
+    """The runs as they look when every best-so-far in their histories is solved again with the
+    inner budget ``budget``: the history's objectives replaced, the final best being the last
+    entry's. The inner solver minimises the UAV's last landing while the gap rewards a late
+    one, so an under-solved inner run can score far better than its plan is (model note); this
+    view shows which finals hold. Keys as in ``results``; each value has best, history and
+    last_evaluation_s, enough for ``bars``."""
+    todo = sorted({(k[0], h["key"]) for k, r in results.items() for h in r["history"]})
+    with ProcessPoolExecutor(processes) as pool:
+        values = dict(zip(todo, pool.map(_reevaluate, [(sc, key, budget) for sc, key in todo]), strict=True))
+    out = {}
+    for k, r in results.items():
+        hist = [{**h, "objective_min": values[(k[0], h["key"])]} for h in r["history"]]
+        last = hist[-1]["objective_min"] if hist else math.inf
+        best = {"objective_min": last, "feasible": math.isfinite(last)}
+        out[k] = {"best": best, "history": hist, "last_evaluation_s": r["last_evaluation_s"]}
+    return out
+
+
+def reverified_table(results: dict, scenarios: list[str], seeds: list[int]) -> list[str]:
+    """Per method and scenario, the finals before and after re-solving (medians and best)."""
+    lines = [
+        "| scenario | method | final (median) | final re-solved (median) | best re-solved over seeds "
+        "| finals that got worse by more than the tolerance |",
+        "|---|---|---|---|---|---|",
+    ]
+    for sc in scenarios:
+        for m in METHODS:
+            ks = [(sc, m, s) for s in seeds if (sc, m, s) in results]
+            if not ks:
+                continue
+            raw = [_last(results[k]["raw"]) for k in ks]
+            new = [final(results[k]) for k in ks]
+            worse = sum(n > r + tolerance(r) for r, n in zip(raw, new, strict=True))
+            lines.append(
+                f"| {sc} | {m} | {_median(raw):.2f} | {_median(new):.2f} | {min(new):.2f} "
+                f"| {worse}/{len(ks)} |"
+            )
+    return lines
+
+
+def reverified_section(results: dict, scenarios: list[str], seeds: list[int], budget: int) -> list[str]:
+    again = reverify(results, budget, 2)
+    for k in again:
+        again[k]["raw"] = results[k]
+    return [
+        f"## Re-solved: every best-so-far evaluated again with inner budget {budget}",
+        "",
+        "The objective rewards an under-solved inner run (the UAV landing late shrinks the gap), so",
+        "a few plans score far better at the runs' budget than they are. Here each plan a history",
+        "names is solved again with a larger budget; times and evaluations stay those of the runs.",
+        "The issue's bars are judged above on the runs' own figures; this is a second view.",
+        "",
+        *reverified_table(again, scenarios, seeds),
+        "",
+        *bars(again, scenarios, seeds, title=f"The bars on the re-solved figures (budget {budget})"),
+    ]
+
+
 def draw(results: dict, scenario: str, out: Path) -> None:
     """Best objective against wall time and evaluations, a line a method and seed to the run's
     last evaluation; the objective on a log scale, so the last few minutes of gap (where the
@@ -271,13 +355,18 @@ def draw(results: dict, scenario: str, out: Path) -> None:
     plt.close(fig)
 
 
-def redraw(path: Path, out: Path, prefix: str = "") -> None:
-    """The pictures again from a compare JSON (its per-run histories), without running."""
-    runs = json.loads(path.read_text())
+def load_runs(path: Path) -> dict:
+    """A compare JSON's runs, keyed (scenario, method, seed)."""
     results = {}
-    for k, v in runs.items():
+    for k, v in json.loads(path.read_text()).items():
         sc, method, seed = k.split("/")
         results[(sc, method, int(seed))] = v
+    return results
+
+
+def redraw(path: Path, out: Path, prefix: str = "") -> None:
+    """The pictures again from a compare JSON (its per-run histories), without running."""
+    results = load_runs(path)
     for sc in sorted({k[0] for k in results}):
         draw(results, sc, out / f"{prefix}convergence_{sc}.png")
 
@@ -295,7 +384,31 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--redraw", action="store_true", help="only draw the pictures again from the JSON in --out"
     )
+    ap.add_argument(
+        "--resolve-budget",
+        type=int,
+        default=300,
+        help="solve every best-so-far again with this inner budget for a second view (0: skip)",
+    )
+    ap.add_argument(
+        "--resolve",
+        action="store_true",
+        help="only the re-solved view, from the JSON in --out, into compare_resolved.md",
+    )
     args = ap.parse_args(argv)
+    if args.resolve:
+        name = "compare_quick" if args.quick else "compare"
+        results = load_runs(args.out / f"{name}.json")
+        scenarios = sorted({k[0] for k in results})
+        seeds = sorted({k[2] for k in results})
+        lines = [
+            *report_header("A-Teams against the GA baseline and Optuna, re-solved", "bench.compare", argv),
+            f"- from `{args.out / f'{name}.json'}`",
+            "",
+            *reverified_section(results, scenarios, seeds, args.resolve_budget),
+        ]
+        write_report(args.out / f"{name}_resolved.md", lines)
+        return 0
     if args.redraw:
         name = "compare_quick" if args.quick else "compare"
         redraw(args.out / f"{name}.json", args.out, "quick_" if args.quick else "")
@@ -327,6 +440,8 @@ def main(argv: list[str] | None = None) -> int:
                         flush=True,
                     )
     table = [*summarise(results, args.scenarios, args.seeds), "", *bars(results, args.scenarios, args.seeds)]
+    if args.resolve_budget:
+        table += ["", *reverified_section(results, args.scenarios, args.seeds, args.resolve_budget)]
     name = "compare_quick" if args.quick else "compare"
     args.out.mkdir(parents=True, exist_ok=True)
     for sc in args.scenarios:
