@@ -130,6 +130,26 @@ def test_nelder_mead_improves_from_the_best_and_holds_the_depot(space: ParamSpac
 SPAN = np.array([1.0, 1.0, 1.0, 1.0, 48.0, 48.0, 2.0])  # each gene's range, for the destroyer
 
 
+def test_reflect_folds_an_overshoot_back_inside(space: ParamSpace) -> None:
+    lo, span = space.low, space.span
+    x = np.array(
+        [
+            lo[0] - 0.1 * span[0],
+            lo[1] + 0.5 * span[1],
+            lo[2] + span[2] + 0.25 * span[2],
+            lo[3],
+            1.0,
+            53.0,
+            3.0,
+        ]
+    )
+    y = space.reflect(x)
+    assert y[0] == pytest.approx(lo[0] + 0.1 * span[0])  # as far inside as it was outside
+    assert y[1] == pytest.approx(x[1]) and y[3] == pytest.approx(x[3])  # inside: unchanged
+    assert y[2] == pytest.approx(lo[2] + 0.75 * span[2])
+    assert (y[4], y[5], y[6]) == pytest.approx((3.0, 47.0, 3.0))  # waits fold at 2 and 50; depot kept
+
+
 def test_destroyer_rules() -> None:
     p = [1.0, 2.0, 3.0, 4.0, 10.0, 20.0, 1.0]
     near = [1.005, 2.0, 3.0, 4.005, 10.0, 20.0, 1.0]

@@ -39,7 +39,7 @@ class GAImprover:
             child = child + mutate * rng.normal(0.0, MUTATION_SIGMA, 7) * space.span
             if rng.random() < DEPOT_MUTATION:
                 child[DEPOT] = rng.choice([d for d in (1, 2, 3) if d != int(child[DEPOT])])
-            out.append(space.clip(child))
+            out.append(space.clip(space.reflect(child)))
         return out
 
     @staticmethod

@@ -34,6 +34,17 @@ class ParamSpace:
         y[DEPOT] = float(int(np.clip(round(y[DEPOT]), 1, 3)))
         return [float(v) for v in y]
 
+    def reflect(self, x: np.ndarray) -> np.ndarray:
+        """The continuous genes folded back inside their bounds (a step past a bound lands as
+        far inside it), the depot untouched. Clipping puts every overshoot of a crossover or
+        mutation on the bound itself, which piles plans up there: scenario 2's trap is at the
+        lower wait bound (model note)."""
+        y = np.asarray(x, dtype=float).copy()
+        lo, span = self.low[:DEPOT], self.span[:DEPOT]
+        t = np.mod(y[:DEPOT] - lo, 2 * span)
+        y[:DEPOT] = lo + span - np.abs(t - span)
+        return y
+
     def from_unit(self, u: np.ndarray) -> list[float]:
         """A point of the unit cube; the depot's third of [0, 1) picks 1, 2 or 3."""
         x = self.low + np.asarray(u) * self.span
