@@ -197,6 +197,15 @@ def test_destroyer_spares_the_least_infeasible_of_a_depot_without_feasible_plans
     assert set(drop) == {"d2failed", "a10", "a11"} and "1 infeasible" in why
 
 
+def test_a_near_duplicate_is_crowded_out_where_10_m_exceeds_5_percent_of_a_range() -> None:
+    narrow = np.array([1.0, 1.0, 0.05, 1.0, 48.0, 48.0, 2.0])  # a 50 m wide stop-2 x range
+    a = member("a", [1.0, 2.0, 3.0, 4.0, 10.0, 20.0, 1.0], 5.0)
+    b = member("b", [1.0, 2.0, 3.006, 4.0, 10.0, 20.0, 1.0], 5.004)  # 6 m, 12% of that range
+    c = member("c", [1.0, 2.0, 3.006, 4.0, 10.0, 20.0, 1.0], 6.0)  # the same, but 1 min worse
+    drop, _ = to_remove(sort_members([a, b, c]), capacity=30, span=narrow)
+    assert drop == ["b"]
+
+
 def test_a_polish_trail_is_cleared_to_its_best() -> None:
     # Ten plans a few metres and a minute apart on one depot (a polish's trail), each better
     # than the last; one plan with the same genes on another depot; one 10% of a range away.

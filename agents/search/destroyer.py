@@ -9,8 +9,22 @@ from agents.search.space import DEPOT
 from population_store.protocol import Member
 from population_store.ranking import FAILED_DROPPED
 
+STOP_TOL_KM = 0.010
+OBJECTIVE_TOL_MIN = 0.01
 CROWD = 0.05  # of each gene's range: plans this close share a niche, and only its best stays
 NICHE = 2  # the best members of each start depot (feasible first) survive trimming
+
+
+def near_duplicate(a: Member, b: Member) -> bool:
+    """The architecture note's duplicate: same objective within 0.01 min, stops within 10 m,
+    waits and depot equal."""
+    pa, pb = a.params, b.params
+    return (
+        abs(a.objective_min - b.objective_min) <= OBJECTIVE_TOL_MIN
+        and ((pa[0] - pb[0]) ** 2 + (pa[1] - pb[1]) ** 2) ** 0.5 <= STOP_TOL_KM
+        and ((pa[2] - pb[2]) ** 2 + (pa[3] - pb[3]) ** 2) ** 0.5 <= STOP_TOL_KM
+        and pa[4:] == pb[4:]
+    )
 
 
 def same_niche(a: Member, b: Member, span: np.ndarray) -> bool:
@@ -21,7 +35,10 @@ def same_niche(a: Member, b: Member, span: np.ndarray) -> bool:
     sorted best first that trail took the whole pool (measured on scenario 3: 26 of 31 members
     within 0.12 min, all one plateau), so the GA bred only from it and the run converged there.
     Clearing keeps the best of the trail and leaves the rest of the pool to other basins (the
-    constructor refills it with fresh plans)."""
+    constructor refills it with fresh plans). A near duplicate always shares a niche, also
+    where 10 m is more than 5% of a range (scenario 3's stop-2 x range is 50 m wide)."""
+    if near_duplicate(a, b):
+        return True
     pa, pb = np.asarray(a.params), np.asarray(b.params)
     if pa[DEPOT] != pb[DEPOT]:
         return False
@@ -65,19 +82,19 @@ def to_remove(members: list[Member], capacity: int, span: np.ndarray) -> tuple[l
         if infeasible:
             reasons.append(f"{len(infeasible)} infeasible")
     kept: list[Member] = []
-    dups = 0
+    crowded = 0
     for m in members:
         if m.key in drop:
             continue
         if any(same_niche(m, k, span) for k in kept):
             drop.append(m.key)
-            dups += 1
+            crowded += 1
         else:
             kept.append(m)
-    if dups:
-        reasons.append(f"{dups} crowded")
+    if crowded:
+        reasons.append(f"{crowded} crowded")
     if len(kept) > capacity:
-        spared = niche_keys(kept, capacity)  # again: a duplicate must not hold a niche's place
+        spared = niche_keys(kept, capacity)  # again: a crowded member must not hold a niche's place
         room = capacity - len(spared)
         worst = []
         for m in kept:
