@@ -201,7 +201,7 @@ def test_a_near_duplicate_is_crowded_out_where_10_m_exceeds_5_percent_of_a_range
     narrow = np.array([1.0, 1.0, 0.05, 1.0, 48.0, 48.0, 2.0])  # a 50 m wide stop-2 x range
     a = member("a", [1.0, 2.0, 3.0, 4.0, 10.0, 20.0, 1.0], 5.0)
     b = member("b", [1.0, 2.0, 3.006, 4.0, 10.0, 20.0, 1.0], 5.004)  # 6 m, 12% of that range
-    c = member("c", [1.0, 2.0, 3.006, 4.0, 10.0, 20.0, 1.0], 6.0)  # the same, but 1 min worse
+    c = member("c", [1.0, 2.0, 3.007, 4.0, 10.0, 20.0, 1.0], 6.0)  # as far, but 1 min worse: kept
     drop, _ = to_remove(sort_members([a, b, c]), capacity=30, span=narrow)
     assert drop == ["b"]
 
