@@ -96,6 +96,13 @@ def test_constructor_fills_to_n_feasible_within_bounds(space: ParamSpace) -> Non
     assert {x[6] for x in ctx.asked} == {1.0, 2.0, 3.0}  # Latin hypercube spreads the depots
 
 
+def test_constructor_trickles_after_a_whole_initial_pool(space: ParamSpace) -> None:
+    ctx = FakeContext(space, lambda x: (sum(x), False), capacity=12)  # nothing feasible
+    c = Constructor(seed=1)
+    sizes = [len(c.proposals(ctx)) for _ in range(4)]
+    assert sizes == [8, 4, 2, 2]  # 12 plans at up to 8 a step, then two at a time
+
+
 def test_ga_children_in_bounds_with_integer_depot(space: ParamSpace) -> None:
     ctx = FakeContext(space, lambda x: (sum(x), True))
     pop = [member(f"m{i}", space.from_unit(np.random.default_rng(i).random(7)), float(i)) for i in range(6)]
