@@ -41,8 +41,9 @@ class ParamSpace:
         lower wait bound (model note)."""
         y = np.asarray(x, dtype=float).copy()
         lo, span = self.low[:DEPOT], self.span[:DEPOT]
-        t = np.mod(y[:DEPOT] - lo, 2 * span)
-        y[:DEPOT] = lo + span - np.abs(t - span)
+        safe = np.where(span > 0, span, 1.0)  # a zero-width range (equal wait bounds) stays put
+        t = np.mod(y[:DEPOT] - lo, 2 * safe)
+        y[:DEPOT] = np.where(span > 0, lo + safe - np.abs(t - safe), lo)
         return y
 
     def from_unit(self, u: np.ndarray) -> list[float]:
