@@ -5,7 +5,7 @@ on the same seeds without the noise of the asynchronous order of work. The seeds
 100-104, disjoint from bench.compare's 0-4, so that a change is judged here on seeds the
 comparison does not report (a change checked on the comparison's own seeds is tuned to them).
 
-    python -m bench.search_quality                       # 3 scenarios x 5 seeds, 20-30 min
+    python -m bench.search_quality                       # 3 scenarios x 5 seeds, about 15 min
     python -m bench.search_quality --scenarios scenario3 --seeds 100 101 --max-evals 400
 
 For each scenario it prints, per method, the final best over seeds and the seeds that reach
