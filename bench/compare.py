@@ -130,23 +130,17 @@ def summarise(results: dict, scenarios: list[str], seeds: list[int]) -> list[str
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for sc in scenarios:
-        bests = [
-            r["best"]["objective_min"]
-            for (s, _, _), r in results.items()
-            if s == sc and r["best"] and r["best"]["feasible"]
-        ]
-        if not bests:
+        bests = [final(r) for (s, _, _), r in results.items() if s == sc]
+        if not bests or not math.isfinite(min(bests)):
             continue
         best_any = min(bests)
-        target = best_any + max(0.01 * abs(best_any), 1.0)
+        target = best_any + tolerance(best_any)
         for m in METHODS:
             rs = [results[(sc, m, seed)] for seed in seeds if (sc, m, seed) in results]
             if not rs:
                 continue
             walls = [r["wall_time_s"] for r in rs]
-            objs = [
-                r["best"]["objective_min"] if r["best"] and r["best"]["feasible"] else math.inf for r in rs
-            ]
+            objs = [final(r) for r in rs]
             feas = [sum(p["feasible"] for p in r["population"]) / max(1, len(r["population"])) for r in rs]
             reached = [reach(r, target) for r in rs]
             hit = [x for x in reached if x[0] is not None]
@@ -270,14 +264,15 @@ def reverify(results: dict, budget: int, processes: int) -> dict:
     out = {}
     for k, r in results.items():
         hist = [{**h, "objective_min": values[(k[0], h["key"])]} for h in r["history"]]
-        last = hist[-1]["objective_min"] if hist else math.inf
+        last = _last({"history": hist})
         best = {"objective_min": last, "feasible": math.isfinite(last)}
         out[k] = {"best": best, "history": hist, "last_evaluation_s": r["last_evaluation_s"]}
     return out
 
 
-def reverified_table(results: dict, scenarios: list[str], seeds: list[int]) -> list[str]:
-    """Per method and scenario, the finals before and after re-solving (medians and best)."""
+def reverified_table(results: dict, again: dict, scenarios: list[str], seeds: list[int]) -> list[str]:
+    """Per method and scenario, the finals of ``results`` and of the same runs re-solved
+    (``again``): medians and best."""
     lines = [
         "| scenario | method | final (median) | final re-solved (median) | best re-solved over seeds "
         "| finals that got worse by more than the tolerance |",
@@ -285,11 +280,11 @@ def reverified_table(results: dict, scenarios: list[str], seeds: list[int]) -> l
     ]
     for sc in scenarios:
         for m in METHODS:
-            ks = [(sc, m, s) for s in seeds if (sc, m, s) in results]
+            ks = [(sc, m, s) for s in seeds if (sc, m, s) in again]
             if not ks:
                 continue
-            raw = [_last(results[k]["raw"]) for k in ks]
-            new = [final(results[k]) for k in ks]
+            raw = [_last(results[k]) for k in ks]
+            new = [final(again[k]) for k in ks]
             worse = sum(n > r + tolerance(r) for r, n in zip(raw, new, strict=True))
             lines.append(
                 f"| {sc} | {m} | {_median(raw):.2f} | {_median(new):.2f} | {min(new):.2f} "
@@ -300,8 +295,6 @@ def reverified_table(results: dict, scenarios: list[str], seeds: list[int]) -> l
 
 def reverified_section(results: dict, scenarios: list[str], seeds: list[int], budget: int) -> list[str]:
     again = reverify(results, budget, 2)
-    for k in again:
-        again[k]["raw"] = results[k]
     return [
         f"## Re-solved: every best-so-far evaluated again with inner budget {budget}",
         "",
@@ -310,7 +303,7 @@ def reverified_section(results: dict, scenarios: list[str], seeds: list[int], bu
         "names is solved again with a larger budget; times and evaluations stay those of the runs.",
         "The issue's bars are judged above on the runs' own figures; this is a second view.",
         "",
-        *reverified_table(again, scenarios, seeds),
+        *reverified_table(results, again, scenarios, seeds),
         "",
         *bars(again, scenarios, seeds, title=f"The bars on the re-solved figures (budget {budget})"),
     ]
@@ -396,8 +389,8 @@ def main(argv: list[str] | None = None) -> int:
         help="only the re-solved view, from the JSON in --out, into compare_resolved.md",
     )
     args = ap.parse_args(argv)
+    name = "compare_quick" if args.quick else "compare"
     if args.resolve:
-        name = "compare_quick" if args.quick else "compare"
         results = load_runs(args.out / f"{name}.json")
         scenarios = sorted({k[0] for k in results})
         seeds = sorted({k[2] for k in results})
@@ -410,7 +403,6 @@ def main(argv: list[str] | None = None) -> int:
         write_report(args.out / f"{name}_resolved.md", lines)
         return 0
     if args.redraw:
-        name = "compare_quick" if args.quick else "compare"
         redraw(args.out / f"{name}.json", args.out, "quick_" if args.quick else "")
         return 0
     if args.quick:
@@ -442,7 +434,6 @@ def main(argv: list[str] | None = None) -> int:
     table = [*summarise(results, args.scenarios, args.seeds), "", *bars(results, args.scenarios, args.seeds)]
     if args.resolve_budget:
         table += ["", *reverified_section(results, args.scenarios, args.seeds, args.resolve_budget)]
-    name = "compare_quick" if args.quick else "compare"
     args.out.mkdir(parents=True, exist_ok=True)
     for sc in args.scenarios:
         draw(results, sc, args.out / f"{'quick_' if args.quick else ''}convergence_{sc}.png")

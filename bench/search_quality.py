@@ -22,7 +22,7 @@ from pathlib import Path
 
 from agents.lockstep import run_lockstep
 from agents.run import AGENT_KINDS, build_result, run_config
-from bench.compare import _median, reach, tolerance
+from bench.compare import _median, final, reach, tolerance
 from bench.machine import report_header, write_report
 
 METHODS = {"ateams": AGENT_KINDS, "baseline": ("baseline",)}
@@ -41,7 +41,7 @@ def one(job: tuple[str, str, int, int, int, int]) -> tuple[str, dict]:
     with tempfile.TemporaryDirectory() as tmp:
         db = run_lockstep(cfg, Path(tmp), METHODS[method])
         r = build_result(db, 0.0)
-    best = r["best"]["objective_min"] if r["best"] and r["best"]["feasible"] else float("inf")
+    best = final(r)
     return f"{scenario}/{method}/{seed}", {
         "evaluations": r["evaluations"],
         "best": best,
