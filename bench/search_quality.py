@@ -28,8 +28,8 @@ from bench.machine import report_header, write_report
 METHODS = {"ateams": AGENT_KINDS, "baseline": ("baseline",)}
 
 
-def one(job: tuple[str, str, int, int, int, int]) -> tuple[str, dict]:
-    scenario, method, seed, max_evals, inner_budget, rounds = job
+def one(job: tuple[str, str, int, int, int, int, tuple[str, ...]]) -> tuple[str, dict]:
+    scenario, method, seed, max_evals, inner_budget, rounds, team = job
     cfg = run_config(
         f"{method}-{seed}",
         scenario,
@@ -39,7 +39,7 @@ def one(job: tuple[str, str, int, int, int, int]) -> tuple[str, dict]:
         rounds=rounds,
     )
     with tempfile.TemporaryDirectory() as tmp:
-        db = run_lockstep(cfg, Path(tmp), METHODS[method])
+        db = run_lockstep(cfg, Path(tmp), team if method == "ateams" else METHODS[method])
         r = build_result(db, 0.0)
     best = final(r)
     return f"{scenario}/{method}/{seed}", {
@@ -54,8 +54,9 @@ def one(job: tuple[str, str, int, int, int, int]) -> tuple[str, dict]:
 def table(results: dict, scenarios: list[str], seeds: list[int], methods: list[str]) -> list[str]:
     lines = [
         "| scenario | target | method | evaluations (mean) | best over seeds | final (median) "
-        "| reached (seeds) | evaluations to reach (median) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| reached (seeds) | evaluations to reach (median) "
+        "| evaluations to the GA's final / the GA's (median) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for sc in scenarios:
         runs = {k: v for k, v in results.items() if k.startswith(sc + "/")}
@@ -65,10 +66,19 @@ def table(results: dict, scenarios: list[str], seeds: list[int], methods: list[s
             rs = [runs[f"{sc}/{method}/{s}"] for s in seeds]
             evals = [reach(r, target)[1] for r in rs]
             got = [e for e in evals if e is not None]
+            to_ga = "-"
+            if method != "baseline" and all(f"{sc}/baseline/{s}" in runs for s in seeds):
+                ratios = []
+                for s, r in zip(seeds, rs, strict=True):
+                    ga = runs[f"{sc}/baseline/{s}"]
+                    e = reach(r, ga["best"] + tolerance(ga["best"]))[1]
+                    ratios.append(e / ga["evaluations"] if e is not None else float("inf"))
+                to_ga = f"{_median(ratios):.2f} ({sum(x <= 0.5 for x in ratios)}/{len(ratios)} <= 0.5)"
             lines.append(
                 f"| {sc} | {target:.2f} | {method} | {sum(r['evaluations'] for r in rs) / len(rs):.0f} "
                 f"| {min(r['best'] for r in rs):.2f} | {_median([r['best'] for r in rs]):.2f} "
-                f"| {len(got)}/{len(rs)} | {_median([e if e is not None else float('inf') for e in evals])} |"
+                f"| {len(got)}/{len(rs)} | {_median([e if e is not None else float('inf') for e in evals])} "
+                f"| {to_ga} |"
             )
     return lines
 
@@ -82,15 +92,36 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=5, help="the A-Team's convergence rounds")
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     ap.add_argument("--processes", type=int, default=2)
+    ap.add_argument(
+        "--team",
+        default=",".join(AGENT_KINDS),
+        help=f"the A-Team's agent kinds, comma-separated (default {','.join(AGENT_KINDS)})",
+    )
+    ap.add_argument(
+        "--baseline-from",
+        type=Path,
+        help="take the baseline's runs from an earlier results JSON (they are deterministic) "
+        "instead of running them again",
+    )
     ap.add_argument("--out", type=Path, default=Path("bench/results/search_quality.md"))
     args = ap.parse_args(argv)
+    team = tuple(args.team.split(","))
+    results: dict = {}
+    if args.baseline_from:
+        old = json.loads(args.baseline_from.read_text())
+        results = {
+            f"{sc}/baseline/{s}": old[f"{sc}/baseline/{s}"]
+            for sc in args.scenarios
+            for s in args.seeds
+            if f"{sc}/baseline/{s}" in old
+        }
     jobs = [
-        (sc, m, s, args.max_evals, args.inner_budget, args.rounds)
+        (sc, m, s, args.max_evals, args.inner_budget, args.rounds, team)
         for sc in args.scenarios
         for s in args.seeds
         for m in args.methods
+        if f"{sc}/{m}/{s}" not in results
     ]
-    results: dict = {}
     with ProcessPoolExecutor(args.processes) as pool:
         for key, r in pool.map(one, jobs):
             results[key] = r
@@ -100,10 +131,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     lines += [
         f"- scenarios {args.scenarios}, seeds {args.seeds}, at most {args.max_evals} evaluations a run, "
-        f"inner solver deterministic budget {args.inner_budget}, convergence rounds {args.rounds}; "
+        f"inner solver deterministic budget {args.inner_budget}, convergence rounds {args.rounds}, "
+        f"A-Team {','.join(team)}; "
         "one evaluation at a time (no timing)",
         "",
-        *table(results, args.scenarios, args.seeds, args.methods),
+        *table(results, args.scenarios, args.seeds, sorted({k.split("/")[1] for k in results})),
     ]
     write_report(args.out, lines)
     args.out.with_suffix(".json").write_text(json.dumps(results) + "\n")

@@ -77,8 +77,8 @@ def in_bounds(space: ParamSpace, x: list[float]) -> bool:
     return bool(np.all(np.array(x) >= space.low - 1e-12) and np.all(np.array(x) <= space.high + 1e-12))
 
 
-def test_registry_has_the_four_agents_and_the_baseline() -> None:
-    assert set(AGENTS) == {"constructor", "ga", "nm", "destroyer", "baseline"}
+def test_registry_has_the_agents_and_the_baseline() -> None:
+    assert set(AGENTS) == {"constructor", "ga", "nm", "compass", "destroyer", "baseline"}
     assert {AGENTS[k](0).kind for k in AGENTS} == set(AGENTS)
 
 
@@ -302,3 +302,45 @@ def test_baseline_runs_whole_generations_keeps_elites_then_stops(space: ParamSpa
     assert all(in_bounds(space, x) and x[6] in (1.0, 2.0, 3.0) for x in ctx.asked)
     ga.step(ctx)
     assert ctx.stopped == "baseline: 3 generations of 6" and len(ctx.asked) == 18
+
+
+def test_road_coordinates_round_trip_on_the_road(space: ParamSpace) -> None:
+    lo, hi = space.road_bounds()
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        r = lo + rng.random(5) * (hi - lo)
+        r[2:4], r[4] = np.round(r[2:4]), rng.integers(1, 4)
+        x = space.from_road(r)
+        assert in_bounds(space, x)
+        assert np.allclose(space.to_road(x), r, atol=1e-6)
+    # past a section's end: clipped onto it, not off the road
+    assert np.allclose(space.to_road(space.from_road(hi + 5.0))[:2], hi[:2], atol=1e-6)
+
+
+def test_compass_walks_down_to_the_feasible_edge_and_holds_the_depot(space: ParamSpace) -> None:
+    """The shape measured around scenario 1's best plan: 1 min worse per minute of w2 above the
+    smallest feasible w2, worse the farther stop 2 is along its section, flat in stop 1 and w1."""
+    from agents.search.compass import CompassImprover
+
+    lo, hi = space.road_bounds()
+
+    def edge(x: list[float]) -> tuple[float, bool]:
+        r = space.to_road(x)
+        return 90.0 + (r[3] - 13) + 2.0 * (r[1] - lo[1]), bool(r[3] >= 13)
+
+    start = space.from_road(np.array([lo[0], (lo[1] + hi[1]) / 2, 30.0, 31.0, 2.0]))
+    ctx = FakeContext(space, edge)
+    ctx.members = {"s": member("s", start, edge(start)[0])}
+    agent = CompassImprover()
+    for _ in range(40):
+        agent.step(ctx)
+    best = ctx.population()[0]
+    r = space.to_road(best.params)
+    assert r[3] == 13 and r[1] - lo[1] < 0.05, r
+    assert all(x[6] == 2.0 and in_bounds(space, x) for x in ctx.asked)
+    waits = [x[4:6] for x in ctx.asked]
+    assert all(float(w).is_integer() for pair in waits for w in pair)
+    n = len(ctx.asked)
+    for _ in range(5):  # nothing new to polish: it waits instead of spending evaluations
+        agent.step(ctx)
+    assert len(ctx.asked) == n

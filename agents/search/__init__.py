@@ -8,6 +8,7 @@ import numpy as np
 
 from agents.search.base import Agent, Context, penalised
 from agents.search.baseline import BaselineGA
+from agents.search.compass import CompassImprover
 from agents.search.constructor import Constructor
 from agents.search.destroyer import Destroyer, to_remove
 from agents.search.ga import GAImprover
@@ -19,6 +20,7 @@ AGENTS: dict[str, Callable[[int], Agent]] = {
     "constructor": lambda seed: Constructor(seed),
     "ga": lambda seed: GAImprover(),
     "nm": lambda seed: NelderMeadImprover(),
+    "compass": lambda seed: CompassImprover(),
     "destroyer": lambda seed: Destroyer(),
     "baseline": lambda seed: BaselineGA(seed),
 }

@@ -2,19 +2,23 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from scenarios.model import Scenario
+from scenarios.geometry import RoadNetwork, RoadPos
+from scenarios.model import Scenario, StopRange
 
 DEPOT = 6  # the integer gene
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ParamSpace:
     low: np.ndarray  # (7,)
     high: np.ndarray  # (7,)
+    # The road under the stops, for the road coordinates (to_road, from_road); None in a bare box.
+    network: RoadNetwork | None = field(default=None, repr=False)
+    stops: tuple[StopRange, StopRange] | None = None
 
     @classmethod
     def of(cls, scenario: Scenario) -> ParamSpace:
@@ -22,7 +26,42 @@ class ParamSpace:
         (ax, bx), (ay, by) = net.box(scenario.stop1)
         (cx, dx), (cy, dy) = net.box(scenario.stop2)
         wlo, whi = scenario.wait_min
-        return cls(np.array([ax, ay, cx, cy, wlo, wlo, 1.0]), np.array([bx, by, dx, dy, whi, whi, 3.0]))
+        return cls(
+            np.array([ax, ay, cx, cy, wlo, wlo, 1.0]),
+            np.array([bx, by, dx, dy, whi, whi, 3.0]),
+            net,
+            (scenario.stop1, scenario.stop2),
+        )
+
+    # -- road coordinates: (s1 km, s2 km, w1, w2, depot) -----------------------------------
+    # A stop lives on a road section, a line: the x-y box around it is the paper's encoding,
+    # but a step across the road does nothing and a step past a section's end clamps to it.
+
+    def road_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Low and high of the road coordinates."""
+        assert self.network is not None and self.stops is not None, "a box without its road"
+        (a, b), (c, d) = (self.network.section(r) for r in self.stops)
+        return (
+            np.array([a, c, self.low[4], self.low[5], 1.0]),
+            np.array([b, d, self.high[4], self.high[5], 3.0]),
+        )
+
+    def to_road(self, params: list[float]) -> np.ndarray:
+        """A plan's road coordinates: each stop projected on its section."""
+        assert self.network is not None and self.stops is not None, "a box without its road"
+        p = np.asarray(params, dtype=float)
+        s1 = self.network.project(self.stops[0], p[0], p[1]).s_km
+        s2 = self.network.project(self.stops[1], p[2], p[3]).s_km
+        return np.array([s1, s2, p[4], p[5], p[DEPOT]])
+
+    def from_road(self, r: np.ndarray) -> list[float]:
+        """The parameters (a point of the box, on the road) of road coordinates, clipped."""
+        assert self.network is not None and self.stops is not None, "a box without its road"
+        lo, hi = self.road_bounds()
+        r = np.clip(np.asarray(r, dtype=float), lo, hi)
+        x1, y1 = self.network.xy(RoadPos(self.stops[0].branch, float(r[0])))
+        x2, y2 = self.network.xy(RoadPos(self.stops[1].branch, float(r[1])))
+        return self.clip(np.array([x1, y1, x2, y2, r[2], r[3], r[4]]))
 
     @property
     def span(self) -> np.ndarray:

@@ -1,0 +1,97 @@
+"""Compass improver: a pattern search along the road, whole minutes for the waits.
+
+Why another local search beside Nelder-Mead: measured around the best plans, the objective
+rises 1 min per minute of the last wait down to the smallest wait that keeps the plan
+feasible, then falls off a cliff into infeasibility; it is flat in stop 1 and w1 on scenario
+1, and on scenario 2 a 250 m step of stop 1 along the road is the difference between 22.8,
+24.8 and infeasible. The best plans sit on the edge of the feasible region, with waits that
+are whole minutes. A simplex over continuous genes rounds most of its steps of a wait to the
+same plan (a plateau) and spends one evaluation at a time; a compass step tries each of the
+four genes one step either way (stops along their section, waits by whole minutes), eight
+plans a batch that keep the workers busy, moves to the best that improves and doubles that
+gene's step, or halves every step when none does.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents.search.base import Context, penalised
+from agents.search.nelder_mead import start_candidates
+from population_store.protocol import Member
+
+MAX_EVALS = 64  # a polish
+STOP_STEP = 0.1  # of the section's length, the first step of a stop
+WAIT_STEP = 4.0  # min, the first step of a wait
+MIN_STOP_STEP_KM = 0.005  # 5 m: the key rounds stops to metres
+GENES = 4  # s1, s2, w1, w2; the depot is held
+
+
+class Polish:
+    """One pattern search from a start plan."""
+
+    def __init__(self, start: Member, x: np.ndarray, first: np.ndarray, least: np.ndarray) -> None:
+        self.start, self.x, self.value = start, x, penalised(start)
+        self.steps, self.first, self.least = first.copy(), first, least
+        self.spent = 0
+
+    def done(self) -> bool:
+        return self.spent >= MAX_EVALS or bool(np.all(self.steps < self.least - 1e-12))
+
+    def neighbours(self, lo: np.ndarray, hi: np.ndarray) -> list[np.ndarray]:
+        out = []
+        for i in range(GENES):
+            for sign in (-1.0, 1.0):
+                y = self.x.copy()
+                y[i] = np.clip(y[i] + sign * self.steps[i], lo[i], hi[i])
+                if i >= 2:
+                    y[i] = round(y[i])
+                if abs(y[i] - self.x[i]) > 1e-9:
+                    out.append(y)
+        return out
+
+
+class CompassImprover:
+    kind = "compass"
+
+    def __init__(self) -> None:
+        self.polished: set[str] = set()
+        self.polish: Polish | None = None
+
+    def begin(self, feasible: list[Member], ctx: Context) -> Polish | None:
+        """A polish from the first of the starting points (nelder_mead.start_candidates) not
+        polished yet; None when all are (the GA's turn: there is nothing new to polish)."""
+        for m in start_candidates(feasible):
+            if m.key not in self.polished:
+                self.polished.add(m.key)
+                lo, hi = ctx.space.road_bounds()
+                length = hi[:2] - lo[:2]
+                first = np.array([*(STOP_STEP * length), WAIT_STEP, WAIT_STEP])
+                least = np.array([*np.minimum(MIN_STOP_STEP_KM, length), 1.0, 1.0])
+                return Polish(m, ctx.space.to_road(m.params), first, least)
+        return None
+
+    def step(self, ctx: Context) -> None:
+        if self.polish is None or self.polish.done():
+            self.polish = self.begin([m for m in ctx.population() if m.feasible], ctx)
+            if self.polish is None:
+                ctx.wait_for_change(2.0)
+                return
+        p, space = self.polish, ctx.space
+        lo, hi = space.road_bounds()
+        batch = p.neighbours(lo, hi)
+        if not batch:
+            p.steps = p.steps / 2
+            return
+        results = ctx.evaluate([space.from_road(y) for y in batch])
+        p.spent += len(batch)
+        values = [penalised(m) for m in results]
+        j = int(np.argmin(values))
+        if values[j] < p.value - 1e-9 and results[j] is not None:
+            moved = np.flatnonzero(np.abs(batch[j][:GENES] - p.x[:GENES]) > 1e-9)
+            p.x, p.value = space.to_road(results[j].params), values[j]
+            p.steps[moved] = np.minimum(2 * p.steps[moved], 2 * p.first[moved])
+            self.polished.add(results[j].key)
+        else:
+            p.steps = p.steps / 2
+            p.steps[2:] = np.where(p.steps[2:] >= 1.0, np.floor(p.steps[2:]), p.steps[2:])
