@@ -340,7 +340,11 @@ def test_compass_walks_down_to_the_feasible_edge_and_holds_the_depot(space: Para
     assert all(x[6] == 2.0 and in_bounds(space, x) for x in ctx.asked)
     waits = [x[4:6] for x in ctx.asked]
     assert all(float(w).is_integer() for pair in waits for w in pair)
-    n = len(ctx.asked)
-    for _ in range(5):  # nothing new to polish: it waits instead of spending evaluations
+    # Once every starting point has been polished it waits instead of spending evaluations.
+    sizes = [len(ctx.asked)]
+    for _ in range(300):
         agent.step(ctx)
-    assert len(ctx.asked) == n
+        sizes.append(len(ctx.asked))
+        if len(sizes) > 5 and sizes[-1] == sizes[-6]:
+            break
+    assert sizes[-1] == sizes[-6], "the compass never ran out of plans to polish"

@@ -8,8 +8,14 @@ feasible, then falls off a cliff into infeasibility; it is flat in stop 1 and w1
 are whole minutes. A simplex over continuous genes rounds most of its steps of a wait to the
 same plan (a plateau) and spends one evaluation at a time; a compass step tries each of the
 four genes one step either way (stops along their section, waits by whole minutes), eight
-plans a batch that keep the workers busy, moves to the best that improves and doubles that
-gene's step, or halves every step when none does.
+plans a batch that keep the workers busy, and two more that move minutes from one wait to
+the other: on scenario 3 the best plans wait 12-14 then 31-34 min, a trap waits about 33
+then 14 (11.9 against 10.5), and with less than about 46 min in all a plan is infeasible,
+so no step of one wait leads from the trap to the best. Measured on three such plans, the
+objective is the total wait plus a constant wherever the plan is feasible, and a total one
+minute shorter is feasible only for w1 in 11-14: so the first batch of a polish also tries a
+minute less in all, split every 4 min between the stops. It moves to the best plan that
+improves and doubles the steps it took, or halves every step when none does.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ STOP_STEP = 0.1  # of the section's length, the first step of a stop
 WAIT_STEP = 4.0  # min, the first step of a wait
 MIN_STOP_STEP_KM = 0.005  # 5 m: the key rounds stops to metres
 GENES = 4  # s1, s2, w1, w2; the depot is held
+SPLIT_STEP_MIN = 4.0  # the first batch's splits of the total wait, this far apart
 
 
 class Polish:
@@ -34,20 +41,37 @@ class Polish:
         self.start, self.x, self.value = start, x, penalised(start)
         self.steps, self.first, self.least = first.copy(), first, least
         self.spent = 0
+        self.scanned = False
 
     def done(self) -> bool:
         return self.spent >= MAX_EVALS or bool(np.all(self.steps < self.least - 1e-12))
 
     def neighbours(self, lo: np.ndarray, hi: np.ndarray) -> list[np.ndarray]:
-        out = []
+        """Each gene one step either way, and minutes moved from one wait to the other."""
+        moves = []
         for i in range(GENES):
             for sign in (-1.0, 1.0):
-                y = self.x.copy()
-                y[i] = np.clip(y[i] + sign * self.steps[i], lo[i], hi[i])
-                if i >= 2:
-                    y[i] = round(y[i])
-                if abs(y[i] - self.x[i]) > 1e-9:
-                    out.append(y)
+                d = np.zeros_like(self.x)
+                d[i] = sign * self.steps[i]
+                moves.append(d)
+        k = min(self.steps[2], self.steps[3])
+        for sign in (-1.0, 1.0):
+            d = np.zeros_like(self.x)
+            d[2], d[3] = sign * k, -sign * k
+            moves.append(d)
+        if not self.scanned:  # the first batch also splits a minute less of wait every way
+            self.scanned = True
+            total = self.x[2] + self.x[3] - 1
+            for w1 in np.arange(lo[2], total - lo[3] + 1e-9, SPLIT_STEP_MIN):
+                d = np.zeros_like(self.x)
+                d[2], d[3] = w1 - self.x[2], (total - w1) - self.x[3]
+                moves.append(d)
+        out = []
+        for d in moves:
+            y = np.clip(self.x + d, lo, hi)
+            y[2:4] = np.round(y[2:4])
+            if np.any(np.abs(y - self.x) > 1e-9) and not any(np.array_equal(y, o) for o in out):
+                out.append(y)
         return out
 
 
