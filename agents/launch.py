@@ -75,7 +75,7 @@ def process_specs(team: TeamFile) -> list[Supervised]:
             if value is not None:
                 args += [flag, str(value)]
         specs.append(Supervised("store", args))
-    for kind in ("constructor", "ga", "nm", "destroyer"):
+    for kind in ("constructor", "ga", "nm", "compass", "destroyer"):
         for i in range(getattr(team.agents, kind)):
             specs.append(Supervised(f"{kind}{i}", ["agent", kind, *bus]))
     for i in range(team.worker_count):

@@ -18,7 +18,7 @@ from population_store.protocol import ProtocolError, RunConfig, Stats, decode
 from population_store.ranking import sort_members
 from population_store.sqlite_store import SqliteStore
 
-AGENT_KINDS = ("constructor", "ga", "nm", "destroyer")
+AGENT_KINDS = ("constructor", "ga", "nm", "compass", "destroyer")
 
 
 def run_config(

@@ -49,6 +49,7 @@ class AgentsSection(_Section):
     constructor: int = Field(0, ge=0, le=16)
     ga: int = Field(0, ge=0, le=16)
     nm: int = Field(0, ge=0, le=16)
+    compass: int = Field(0, ge=0, le=16)
     destroyer: int = Field(0, ge=0, le=16)
 
 

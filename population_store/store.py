@@ -3,9 +3,12 @@
 Rules (both backends keep them):
 - Every canonical plan is evaluated at most once per run: a candidate already in the
   archive is answered from it; one already queued or leased gets the same job.
-- Jobs are leased highest priority first, then in submission order; a job asked for
-  again at a higher priority is raised to it. Priorities live in memory only: a resumed
-  run leases its queued jobs in submission order.
+- Jobs are leased highest priority first, then by turns among the agents that asked
+  (the agent served least recently first), then in submission order; a job asked for
+  again at a higher priority is raised to it. Turns keep the workers shared among the
+  agents as a lockstep run shares them: in submission order alone an agent that asks 10
+  at a time gets 10 evaluations for the GA's 4. Priorities and turns live in memory only:
+  a resumed run leases its queued jobs in submission order.
 - A leased job goes back to the queue when its lease runs out or its worker is gone;
   a late result for a job that is not done yet is still accepted (idempotent), and
   only the first result of a key is recorded: later ones are acknowledged as duplicates.
@@ -76,6 +79,8 @@ class MemoryStore:
         self.seq = 0
         self.next_job_id = 1
         self.stop_reason: str | None = None
+        self.leases = 0
+        self.served: dict[str, int] = {}  # agent -> the lease count at its last lease
 
     # -- persistence hooks (no-ops in memory) --------------------------------------------
     def _save_job(self, job: JobState) -> None: ...
@@ -140,17 +145,22 @@ class MemoryStore:
         return out
 
     def lease(self, worker: str, now: float) -> Job | None:
-        """The most urgent queued job (priority, then the oldest), leased to ``worker`` for the
-        run's lease time."""
+        """The most urgent queued job (priority, then the agent served least recently, then
+        the oldest), leased to ``worker`` for the run's lease time."""
         if self.stopped:
             return None
         self.expire_leases(now)
-        job = None
+        job, rank = None, (0, 0)
         for j in self.jobs.values():  # insertion order = submission order
-            if j.status == "queued" and (job is None or j.priority > job.priority):
-                job = j
+            if j.status != "queued":
+                continue
+            r = (j.priority, -self.served.get(j.agent, -1))
+            if job is None or r > rank:
+                job, rank = j, r
         if job is None:
             return None
+        self.served[job.agent] = self.leases
+        self.leases += 1
         job.status, job.worker = "leased", worker
         job.lease_until = now + self.config.lease_s
         job.attempt += 1

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from agents.run import AGENT_KINDS
 from tests.cluster import Cluster
 from tests.helpers import ATEAMS, free_port, start_sleep_run, wait_for
 
@@ -161,7 +162,7 @@ def test_each_agent_killed_the_search_goes_on_and_a_restart_rejoins(tmp_path: Pa
                 )
 
             wait_for(lambda: evaluations() >= 20, 60, "a first population")  # then the GA can go on alone
-            for kind in ("constructor", "ga", "nm", "destroyer"):
+            for kind in AGENT_KINDS:
                 (ident,) = wait_for(lambda k=kind: online(k), 30, f"{kind} online")
                 pid = int(ident.split("-")[1])
                 subprocess.run(["kill", "-9", str(pid)], check=True)
@@ -187,8 +188,8 @@ def test_each_agent_killed_the_search_goes_on_and_a_restart_rejoins(tmp_path: Pa
     result = json.loads((out / "result.json").read_text())
     assert result["stop_reason"].startswith("max_evals")
     kinds = [a["kind"] for a in result["agents"].values()]
-    assert sorted(kinds) == sorted(["constructor", "ga", "nm", "destroyer"] * 2)
-    asked = [a for a in result["agents"].values() if a["kind"] in ("ga", "nm")]
+    assert sorted(kinds) == sorted(list(AGENT_KINDS) * 2)
+    asked = [a for a in result["agents"].values() if a["kind"] in ("ga", "nm", "compass")]
     assert all(a["evaluations_asked"] > 0 for a in asked)
     db = sqlite3.connect(out / "store.sqlite")
     keys_ = [k for (k,) in db.execute("SELECT key FROM archive")]

@@ -22,7 +22,7 @@ def _run(tmp: Path, name: str, seed: int, kinds: tuple[str, ...] = AGENT_KINDS, 
         {"mode": "deterministic", "budget": 5},
         seed=seed,
         population_size=6,
-        max_evals=60,
+        max_evals=100,
         **kw,
     )
     return lockstep_team(cfg, tmp / name, kinds, progress=False)
@@ -49,7 +49,7 @@ def test_a_seeded_lockstep_run_repeats_itself_and_uses_every_agent(tmp_path: Pat
     # depend on set or dict order that varies between processes.
     args = ["--scenario", "scenario3", "--seed", "4", "--budget", "5", "--population-size", "6"]
     cli = subprocess.run(
-        [*ATEAMS, "run", "--lockstep", *args, "--max-evals", "60", "--out", str(tmp_path / "b")],
+        [*ATEAMS, "run", "--lockstep", *args, "--max-evals", "100", "--out", str(tmp_path / "b")],
         capture_output=True,
         text=True,
         timeout=300,
@@ -58,12 +58,12 @@ def test_a_seeded_lockstep_run_repeats_itself_and_uses_every_agent(tmp_path: Pat
     assert cli.returncode == 0, cli.stderr
     b = json.loads((tmp_path / "b" / "result.json").read_text())
     c = _run(tmp_path, "c", seed=5)
-    assert a["stop_reason"].startswith("max_evals") and a["evaluations"] == 60
+    assert a["stop_reason"].startswith("max_evals") and a["evaluations"] == 100
     assert _trace(a) == _trace(b)
     assert _trace(a) != _trace(c)
     by_kind = _evaluated_by_kind(tmp_path / "a" / "store.sqlite")
-    assert sum(by_kind.values()) == 60
-    assert all(by_kind[k] > 0 for k in ("constructor", "ga", "nm"))  # the improvers evaluated too
+    assert sum(by_kind.values()) == 100
+    assert all(by_kind[k] > 0 for k in ("constructor", "ga", "nm", "compass"))  # the improvers evaluated too
     assert len(a["population"]) < a["evaluations"]  # the destroyer removed members
     assert (tmp_path / "a" / "result.json").exists()
 
@@ -81,4 +81,6 @@ def test_lockstep_turns_share_the_evaluations_as_workers_would(tmp_path: Path) -
     lockstep_team(cfg, tmp_path / "a", evaluator="sleep:0", progress=False)
     by_kind = _evaluated_by_kind(tmp_path / "a" / "store.sqlite")
     assert sum(by_kind.values()) == 400
-    assert 0.35 * 400 <= by_kind["nm"] <= 0.65 * 400 and 0.35 * 400 <= by_kind["ga"] <= 0.65 * 400
+    improvers = ("nm", "ga", "compass")
+    shares = {k: by_kind[k] / 400 for k in improvers}
+    assert all(0.2 <= v <= 0.5 for v in shares.values()), (shares, by_kind)

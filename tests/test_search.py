@@ -51,8 +51,10 @@ class FakeContext:
         for c in candidates:
             self.asked.append(c)
             key = ",".join(f"{v:.4f}" for v in c)
-            obj, feas = self.objective(c)
+            obj, feas, *over = self.objective(c)  # optionally the UGV energy over capacity, MJ
             m = self.members.setdefault(key, member(key, c, obj, feas))
+            if over:
+                m = self.members[key] = m.model_copy(update={"ugv_over_mj": over[0]})
             out.append(m)
         return out
 
@@ -348,3 +350,33 @@ def test_compass_walks_down_to_the_feasible_edge_and_holds_the_depot(space: Para
         if len(sizes) > 5 and sizes[-1] == sizes[-6]:
             break
     assert sizes[-1] == sizes[-6], "the compass never ran out of plans to polish"
+
+
+def test_compass_repairs_a_depot_that_has_no_feasible_plan(space: ParamSpace) -> None:
+    """d1's only plans exceed the UGV's energy (farther out on stop 1 is worse): its least
+    infeasible plan is polished right after the best, and the walk reaches a feasible d1 plan."""
+    from agents.search.compass import CompassImprover
+
+    lo, hi = space.road_bounds()
+    cut = lo[0] + 0.3 * (hi[0] - lo[0])
+
+    def energy(x: list[float]) -> tuple[float, bool, float]:
+        r = space.to_road(x)
+        if r[4] == 1.0:
+            return 50.0 + r[3], bool(r[0] <= cut), max(0.0, r[0] - cut)
+        return 100.0 + r[3], True, 0.0
+
+    d2 = space.from_road(np.array([lo[0], lo[1], 20.0, 20.0, 2.0]))
+    d1_far = space.from_road(np.array([hi[0], lo[1], 20.0, 20.0, 1.0]))
+    d1_farther = space.from_road(np.array([hi[0], hi[1], 20.0, 30.0, 1.0]))
+    ctx = FakeContext(space, energy)
+    ctx.members = {}
+    for key, x in (("d2", d2), ("d1", d1_far), ("d1b", d1_farther)):
+        obj, feasible, over = energy(x)
+        ctx.members[key] = member(key, x, obj, feasible).model_copy(update={"ugv_over_mj": over})
+    assert [m.key for m in CompassImprover.starts(ctx.population())] == ["d2", "d1"]
+    agent = CompassImprover()
+    for _ in range(30):
+        agent.step(ctx)
+    best = ctx.population()[0]
+    assert best.feasible and best.params[6] == 1.0 and best.objective_min < 100.0

@@ -162,3 +162,14 @@ def test_sqlite_never_overwrites_a_recorded_run(tmp_path: Path) -> None:
     SqliteStore(db, _config()).close()
     with pytest.raises(FileExistsError, match="already holds run 'r1'"):
         SqliteStore(db, _config())
+
+
+def test_agents_take_turns_for_the_workers(make) -> None:
+    """A big batch does not hold the workers while another agent waits: one job each in turn."""
+    s = make()
+    s.submit("compass-1", "compass", [(f"c{i}", [float(i)]) for i in range(6)])
+    s.submit("ga-1", "ga", [("g0", [0.0]), ("g1", [1.0])])
+    keys = [s.lease("w", now=0.0).key for _ in range(5)]
+    assert keys == ["c0", "g0", "c1", "g1", "c2"]
+    s.submit("nm-1", "nm", [("n0", [0.0])])  # a newcomer goes next, then the turns go on
+    assert [s.lease("w", now=0.0).key for _ in range(2)] == ["n0", "c3"]

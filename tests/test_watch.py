@@ -37,7 +37,7 @@ def test_watch_once_and_live(tmp_path: Path) -> None:
         out = once.stdout
         assert f"run {run}" in out and "best " in out and "population (best" in out
         assert "│  1 │" in out  # the first population row
-        for role in ("store", "worker", "constructor", "ga", "nm", "destroyer"):
+        for role in ("store", "worker", "constructor", "ga", "nm", "compass", "destroyer"):
             assert role in out
         watch_cmd = " ".join([*ATEAMS, "watch", "--connect", endpoint, "--run", run])
         subprocess.run(

@@ -242,7 +242,7 @@ def worker_cmd(
 
 @app.command("agent")
 def agent_cmd(
-    kind: Annotated[str, typer.Argument(help="constructor, ga, nm or destroyer")],
+    kind: Annotated[str, typer.Argument(help="constructor, ga, nm, compass or destroyer")],
     run: RunOpt,
     connect: ConnectOpt = [],  # noqa: B006
     listen: ListenOpt = [],  # noqa: B006

@@ -23,7 +23,13 @@ UGV_COLOUR = "tab:blue"
 UAV_COLOUR = "tab:orange"
 DROPPED_COLOUR = "tab:red"
 RIDE_COLOUR = "navy"
-AGENT_COLOURS = {"constructor": "tab:green", "ga": "tab:purple", "nm": "tab:brown", "destroyer": "tab:gray"}
+AGENT_COLOURS = {
+    "constructor": "tab:green",
+    "ga": "tab:purple",
+    "nm": "tab:brown",
+    "compass": "tab:olive",
+    "destroyer": "tab:gray",
+}
 
 
 def draw_map(

@@ -27,7 +27,7 @@ from population_store.protocol import (
 )
 from population_store.ranking import sort_members
 
-ROLES = ("store", "worker", "constructor", "ga", "nm", "destroyer")
+ROLES = ("store", "worker", "constructor", "ga", "nm", "compass", "destroyer")
 
 
 class Watcher:

@@ -16,6 +16,9 @@ objective is the total wait plus a constant wherever the plan is feasible, and a
 minute shorter is feasible only for w1 in 11-14: so the first batch of a polish also tries a
 minute less in all, split every 4 min between the stops. It moves to the best plan that
 improves and doubles the steps it took, or halves every step when none does.
+
+Where a polish starts: ``starts`` (the best first, then a repair of each depot without a
+feasible plan, from its least infeasible one).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import numpy as np
 from agents.search.base import Context, penalised
 from agents.search.nelder_mead import start_candidates
 from population_store.protocol import Member
+from population_store.ranking import FAILED_DROPPED
 
 MAX_EVALS = 64  # a polish
 STOP_STEP = 0.1  # of the section's length, the first step of a stop
@@ -82,10 +86,32 @@ class CompassImprover:
         self.polished: set[str] = set()
         self.polish: Polish | None = None
 
-    def begin(self, feasible: list[Member], ctx: Context) -> Polish | None:
-        """A polish from the first of the starting points (nelder_mead.start_candidates) not
-        polished yet; None when all are (the GA's turn: there is nothing new to polish)."""
-        for m in start_candidates(feasible):
+    @staticmethod
+    def starts(pop: list[Member]) -> list[Member]:
+        """Of a population sorted best first: the best, then the least infeasible plan of
+        each depot that has no feasible one (a repair: the penalised objective leads it to
+        feasibility, then down), then nelder_mead.start_candidates. On scenario 1 a run that
+        found d2's best, b2@11295 and w2 = 13, never found d1's 91.3: d1 needs the same b2 and
+        w2 with stop 1 nearer the junction, and its random plans exceed the UGV's energy."""
+        feasible = [m for m in pop if m.feasible]
+        depots = {m.params[-1] for m in feasible}
+        repairs, seen = [], set()
+        for m in pop:
+            d = m.params[-1]
+            if not m.feasible and m.dropped < FAILED_DROPPED and d not in depots and d not in seen:
+                seen.add(d)
+                repairs.append(m)
+        rest = start_candidates(feasible)
+        return rest[:1] + repairs + rest[1:]
+
+    def begin(self, pop: list[Member], ctx: Context) -> Polish | None:
+        """A polish from the first of the starting points (``starts``) not polished yet; None
+        when all are (the GA's turn: there is nothing new to polish). Tried and dropped: the
+        depots taking turns (scenario 1, lockstep seeds 100-104: 3 of 5 reached the best found
+        instead of 4; the repairs it gave a turn never became feasible)."""
+        if not any(m.feasible for m in pop):
+            return None
+        for m in self.starts(pop):
             if m.key not in self.polished:
                 self.polished.add(m.key)
                 lo, hi = ctx.space.road_bounds()
@@ -97,7 +123,7 @@ class CompassImprover:
 
     def step(self, ctx: Context) -> None:
         if self.polish is None or self.polish.done():
-            self.polish = self.begin([m for m in ctx.population() if m.feasible], ctx)
+            self.polish = self.begin(ctx.population(), ctx)
             if self.polish is None:
                 ctx.wait_for_change(2.0)
                 return

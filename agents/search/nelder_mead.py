@@ -31,7 +31,8 @@ def start_candidates(feasible: list[Member]) -> list[Member]:
 
 class NelderMeadImprover:
     kind = "nm"
-    priority = 1  # one candidate at a time: its jobs go before the batches (store rule)
+    # No priority: the store leases by turns among the agents, so its one job at a time waits
+    # for at most one job of each other agent (in submission order alone it got 45 of 380).
 
     def __init__(self) -> None:
         self.polished: set[str] = set()
