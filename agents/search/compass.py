@@ -51,7 +51,8 @@ class Polish:
         return self.spent >= MAX_EVALS or bool(np.all(self.steps < self.least - 1e-12))
 
     def neighbours(self, lo: np.ndarray, hi: np.ndarray) -> list[np.ndarray]:
-        """Each gene one step either way, and minutes moved from one wait to the other."""
+        """Each gene one step either way, and minutes moved from one wait to the other; the
+        first call of a polish (only) adds the splits of a minute less of wait."""
         moves = []
         for i in range(GENES):
             for sign in (-1.0, 1.0):
@@ -90,9 +91,11 @@ class CompassImprover:
     def starts(pop: list[Member]) -> list[Member]:
         """Of a population sorted best first: the best, then the least infeasible plan of
         each depot that has no feasible one (a repair: the penalised objective leads it to
-        feasibility, then down), then nelder_mead.start_candidates. On scenario 1 a run that
-        found d2's best, b2@11295 and w2 = 13, never found d1's 91.3: d1 needs the same b2 and
-        w2 with stop 1 nearer the junction, and its random plans exceed the UGV's energy."""
+        feasibility, then down), then nelder_mead.start_candidates. Built for a scenario-1 run
+        that found d2's best, b2@11295 and w2 = 13, and never d1's 91.3 (d1 needs the same b2
+        and w2 with stop 1 nearer the junction; its random plans exceed the UGV's energy). It
+        did not rescue that run: in lockstep it changed none of the five dev runs, since its
+        repairs stayed over the energy within a polish's 64 evaluations."""
         feasible = [m for m in pop if m.feasible]
         depots = {m.params[-1] for m in feasible}
         repairs, seen = [], set()
