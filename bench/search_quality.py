@@ -25,11 +25,16 @@ from agents.run import AGENT_KINDS, build_result, run_config
 from bench.compare import _median, final, reach, tolerance
 from bench.machine import report_header, write_report
 
-METHODS = {"ateams": AGENT_KINDS, "baseline": ("baseline",)}
+METHODS = {"ateams": AGENT_KINDS, "baseline": ("baseline",)}  # the agent kinds of each method
+
+
+def run_key(scenario: str, method: str, seed: int) -> str:
+    """A run's key in the results."""
+    return f"{scenario}/{method}/{seed}"
 
 
 def one(job: tuple[str, str, int, int, int, int, tuple[str, ...]]) -> tuple[str, dict]:
-    scenario, method, seed, max_evals, inner_budget, rounds, team = job
+    scenario, method, seed, max_evals, inner_budget, rounds, kinds = job
     cfg = run_config(
         f"{method}-{seed}",
         scenario,
@@ -39,10 +44,10 @@ def one(job: tuple[str, str, int, int, int, int, tuple[str, ...]]) -> tuple[str,
         rounds=rounds,
     )
     with tempfile.TemporaryDirectory() as tmp:
-        db = run_lockstep(cfg, Path(tmp), team if method == "ateams" else METHODS[method])
+        db = run_lockstep(cfg, Path(tmp), kinds)
         r = build_result(db, 0.0)
     best = final(r)
-    return f"{scenario}/{method}/{seed}", {
+    return run_key(scenario, method, seed), {
         "evaluations": r["evaluations"],
         "best": best,
         "plan": r["best"]["key"] if r["best"] else None,
@@ -63,14 +68,14 @@ def table(results: dict, scenarios: list[str], seeds: list[int], methods: list[s
         found = min(v["best"] for v in runs.values())
         target = found + tolerance(found)
         for method in methods:
-            rs = [runs[f"{sc}/{method}/{s}"] for s in seeds]
+            rs = [runs[run_key(sc, method, s)] for s in seeds]
             evals = [reach(r, target)[1] for r in rs]
             got = [e for e in evals if e is not None]
             to_ga = "-"
-            if method != "baseline" and all(f"{sc}/baseline/{s}" in runs for s in seeds):
+            if method != "baseline" and all(run_key(sc, "baseline", s) in runs for s in seeds):
                 ratios = []
                 for s, r in zip(seeds, rs, strict=True):
-                    ga = runs[f"{sc}/baseline/{s}"]
+                    ga = runs[run_key(sc, "baseline", s)]
                     e = reach(r, ga["best"] + tolerance(ga["best"]))[1]
                     ratios.append(e / ga["evaluations"] if e is not None else float("inf"))
                 to_ga = f"{_median(ratios):.2f} ({sum(x <= 0.5 for x in ratios)}/{len(ratios)} <= 0.5)"
@@ -106,21 +111,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("bench/results/search_quality.md"))
     args = ap.parse_args(argv)
     team = tuple(args.team.split(","))
+    kinds = {**METHODS, "ateams": team}
     results: dict = {}
     if args.baseline_from:
         old = json.loads(args.baseline_from.read_text())
-        results = {
-            f"{sc}/baseline/{s}": old[f"{sc}/baseline/{s}"]
-            for sc in args.scenarios
-            for s in args.seeds
-            if f"{sc}/baseline/{s}" in old
-        }
+        wanted = [run_key(sc, "baseline", s) for sc in args.scenarios for s in args.seeds]
+        results = {k: old[k] for k in wanted if k in old}
     jobs = [
-        (sc, m, s, args.max_evals, args.inner_budget, args.rounds, team)
+        (sc, m, s, args.max_evals, args.inner_budget, args.rounds, kinds[m])
         for sc in args.scenarios
         for s in args.seeds
         for m in args.methods
-        if f"{sc}/{m}/{s}" not in results
+        if run_key(sc, m, s) not in results
     ]
     with ProcessPoolExecutor(args.processes) as pool:
         for key, r in pool.map(one, jobs):

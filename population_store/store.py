@@ -150,15 +150,11 @@ class MemoryStore:
         if self.stopped:
             return None
         self.expire_leases(now)
-        job, rank = None, (0, 0)
-        for j in self.jobs.values():  # insertion order = submission order
-            if j.status != "queued":
-                continue
-            r = (j.priority, -self.served.get(j.agent, -1))
-            if job is None or r > rank:
-                job, rank = j, r
-        if job is None:
+        queued = [j for j in self.jobs.values() if j.status == "queued"]  # in submission order
+        if not queued:
             return None
+        # max() keeps the first of equals: the oldest among the jobs of equal rank
+        job = max(queued, key=lambda j: (j.priority, -self.served.get(j.agent, -1)))
         self.served[job.agent] = self.leases
         self.leases += 1
         job.status, job.worker = "leased", worker

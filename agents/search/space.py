@@ -16,9 +16,8 @@ DEPOT = 6  # the integer gene
 class ParamSpace:
     low: np.ndarray  # (7,)
     high: np.ndarray  # (7,)
-    # The road under the stops, for the road coordinates (to_road, from_road); None in a bare box.
-    network: RoadNetwork | None = field(default=None, repr=False)
-    stops: tuple[StopRange, StopRange] | None = None
+    network: RoadNetwork = field(repr=False)  # the road under the stops, for road coordinates
+    stops: tuple[StopRange, StopRange]
 
     @classmethod
     def of(cls, scenario: Scenario) -> ParamSpace:
@@ -39,7 +38,6 @@ class ParamSpace:
 
     def road_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Low and high of the road coordinates."""
-        assert self.network is not None and self.stops is not None, "a box without its road"
         (a, b), (c, d) = (self.network.section(r) for r in self.stops)
         return (
             np.array([a, c, self.low[4], self.low[5], 1.0]),
@@ -48,7 +46,6 @@ class ParamSpace:
 
     def to_road(self, params: list[float]) -> np.ndarray:
         """A plan's road coordinates: each stop projected on its section."""
-        assert self.network is not None and self.stops is not None, "a box without its road"
         p = np.asarray(params, dtype=float)
         s1 = self.network.project(self.stops[0], p[0], p[1]).s_km
         s2 = self.network.project(self.stops[1], p[2], p[3]).s_km
@@ -56,7 +53,6 @@ class ParamSpace:
 
     def from_road(self, r: np.ndarray) -> list[float]:
         """The parameters (a point of the box, on the road) of road coordinates, clipped."""
-        assert self.network is not None and self.stops is not None, "a box without its road"
         lo, hi = self.road_bounds()
         r = np.clip(np.asarray(r, dtype=float), lo, hi)
         x1, y1 = self.network.xy(RoadPos(self.stops[0].branch, float(r[0])))
