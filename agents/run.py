@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import signal
 import socket
 import subprocess
@@ -17,6 +18,8 @@ from population_store.bus import BusOptions, Keys, open_session
 from population_store.protocol import ProtocolError, RunConfig, Stats, decode
 from population_store.ranking import sort_members
 from population_store.sqlite_store import SqliteStore
+
+log = logging.getLogger("ateams.run")
 
 AGENT_KINDS = ("constructor", "ga", "nm", "compass", "destroyer")
 
@@ -117,7 +120,8 @@ def run_team(
             def on_stats(sample) -> None:
                 try:
                     st = decode(sample.payload.to_bytes(), Stats, run=run)
-                except ProtocolError:
+                except ProtocolError as exc:
+                    log.warning("dropped a stats sample on %s: %s", sample.key_expr, exc)
                     return
                 stats_box["last"] = st
                 if st.stopped:

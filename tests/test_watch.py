@@ -18,7 +18,9 @@ def test_watch_once_and_live(tmp_path: Path) -> None:
         pytest.fail("tmux is needed for the live-view test (.ci/run installs it)")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     run = "itest-watch"
-    team = start_sleep_run(endpoint, run, tmp_path, 500, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    run_err = tmp_path / "run.err"
+    with run_err.open("wb") as err:
+        team = start_sleep_run(endpoint, run, tmp_path, 800, stdout=subprocess.DEVNULL, stderr=err)
     session_name = f"watch{free_port()}"
     try:
         with open_session(BusOptions(connect=(endpoint,)), deadline_s=30) as s:
@@ -76,7 +78,11 @@ def test_watch_once_and_live(tmp_path: Path) -> None:
             )
 
         wait_for(full_view, 30, "the population rows and the agents online on the live screen")
+        with open_session(BusOptions(connect=(endpoint,)), deadline_s=30) as s:
+            s.put(Keys(run).stats, b"\x93not msgpack of a Stats")  # garbled: said, and survived
+            wait_for(lambda: "rejected 1 garbled" in screen(), 30, "the watch to show the rejection")
         team.wait(120)
+        assert "dropped a stats sample" in run_err.read_text(), "ateams run logs the garbled sample"
         wait_for(lambda: "WATCH-EXIT=0" in screen(), 30, "watch to exit 0 when the run ends")
         assert "stopped: max_evals" in screen()
     finally:

@@ -300,6 +300,7 @@ def run_cmd(
     """
     from agents.run import run_team
 
+    _logging("WARNING")  # a dropped bus message is said, beside the progress lines
     if resume and lockstep:
         raise fail("--resume continues an asynchronous run; a --lockstep run starts afresh")
     if resume:

@@ -42,6 +42,8 @@ class Watcher:
         self.history: list[dict] = []
         self.seq = -1
         self.stopped_reason: str | None = None
+        self.rejected = 0  # garbled or foreign samples: counted and the last one shown
+        self.last_rejection = ""
         self._subs = [
             session.declare_subscriber(self.keys.stats, self._on_stats),
             session.declare_subscriber(self.keys.population, self._on_update),
@@ -65,17 +67,24 @@ class Watcher:
     def _on_stats(self, sample: zenoh.Sample) -> None:
         try:
             st = decode(sample.payload.to_bytes(), Stats, run=self.run)
-        except ProtocolError:
+        except ProtocolError as exc:
+            self._reject(sample, exc)
             return
         with self.lock:
             self.stats, self.stats_at = st, time.monotonic()
             if st.stopped:
                 self.stopped_reason = st.stop_reason
 
+    def _reject(self, sample: zenoh.Sample, exc: ProtocolError) -> None:
+        with self.lock:
+            self.rejected += 1
+            self.last_rejection = f"{sample.key_expr}: {exc}"
+
     def _on_update(self, sample: zenoh.Sample) -> None:
         try:
             up = decode(sample.payload.to_bytes(), PopulationUpdate, run=self.run)
-        except ProtocolError:
+        except ProtocolError as exc:
+            self._reject(sample, exc)
             return
         with self.lock:
             if up.seq != self.seq + 1:
@@ -109,6 +118,11 @@ class Watcher:
             )
         if self.stopped_reason:
             head.append(f"\nstopped: {self.stopped_reason}", style="bold red")
+        if self.rejected:
+            head.append(
+                f"\nrejected {self.rejected} garbled or foreign message(s), the last: ", style="yellow"
+            )
+            head.append(self.last_rejection[:200])
         agents = Table(title="online", title_justify="left", show_edge=False)
         agents.add_column("role")
         agents.add_column("count", justify="right")
