@@ -306,6 +306,15 @@ def test_baseline_runs_whole_generations_keeps_elites_then_stops(space: ParamSpa
     assert ctx.stopped == "baseline: 3 generations of 6" and len(ctx.asked) == 18
 
 
+def test_latin_hypercube_puts_one_point_in_each_slice_of_every_axis() -> None:
+    from agents.search.space import latin_hypercube
+
+    u = latin_hypercube(np.random.default_rng(0), 10)
+    assert u.shape == (10, 7) and np.all((u >= 0) & (u < 1))
+    assert all(sorted((u[:, j] * 10).astype(int)) == list(range(10)) for j in range(7))
+    assert np.array_equal(u, latin_hypercube(np.random.default_rng(0), 10))  # seeded: repeats
+
+
 def test_road_coordinates_round_trip_on_the_road(space: ParamSpace) -> None:
     lo, hi = space.road_bounds()
     rng = np.random.default_rng(3)
@@ -350,6 +359,30 @@ def test_compass_walks_down_to_the_feasible_edge_and_holds_the_depot(space: Para
         if len(sizes) > 5 and sizes[-1] == sizes[-6]:
             break
     assert sizes[-1] == sizes[-6], "the compass never ran out of plans to polish"
+
+
+def test_compass_follows_an_edge_that_no_single_gene_step_improves(space: ParamSpace) -> None:
+    """Scenario 1's d1 and d2 basins: stop 2 nearer its section's start is better, but needs a
+    longer w2 to stay feasible. Alone, a step of stop 2 is infeasible and a minute more of w2 is
+    worse; the two together improve, and the compass walks along that edge."""
+    from agents.search.compass import CompassImprover
+
+    lo, hi = space.road_bounds()
+
+    def ridge(x: list[float]) -> tuple[float, bool]:
+        r = space.to_road(x)
+        t = r[1] - lo[1]
+        return 90.0 + r[3] + 3.0 * t, bool(r[3] >= 20.0 - 2.0 * t)
+
+    t0 = (hi[1] - lo[1]) / 2
+    start = space.from_road(np.array([lo[0], lo[1] + t0, 30.0, np.ceil(20.0 - 2.0 * t0), 2.0]))
+    ctx = FakeContext(space, ridge)
+    ctx.members = {"s": member("s", start, ridge(start)[0])}
+    agent = CompassImprover()
+    for _ in range(60):
+        agent.step(ctx)
+    r = space.to_road(ctx.population()[0].params)
+    assert r[1] - lo[1] < t0 / 2, f"stayed at {r[1] - lo[1]:.2f} km of {t0:.2f}"
 
 
 def test_compass_repairs_a_depot_that_has_no_feasible_plan(space: ParamSpace) -> None:

@@ -17,6 +17,14 @@ minute shorter is feasible only for w1 in 11-14: so the first batch of a polish 
 minute less in all, split every 4 min between the stops. It moves to the best plan that
 improves and doubles the steps it took, or halves every step when none does.
 
+Four edge moves step a stop together with a minute more of its own wait. On scenario 1 stop 2
+nearer its section's start is better (0.37 min per 50 m) but needs a longer w2 to stay
+feasible: a step of stop 2 alone is infeasible and a minute more of w2 alone is worse, so a
+coordinate search stalls on that edge (measured from d2 plans at 102.3 and d1 plans at 95-97,
+where the basins end at 100.3 and 91.2). With them, a polish from a d1 plan at 103.2 reached
+91.26. A polish also runs while it improves, ending MAX_EVALS evaluations after its last
+improvement: a walk along the edge takes a hundred or more.
+
 Where a polish starts: ``starts`` (the best first, then a repair of each depot without a
 feasible plan, from its least infeasible one).
 """
@@ -30,7 +38,7 @@ from agents.search.nelder_mead import start_candidates
 from population_store.protocol import Member
 from population_store.ranking import FAILED_DROPPED
 
-MAX_EVALS = 64  # a polish
+MAX_EVALS = 64  # a polish ends this many evaluations after its last improvement
 STOP_STEP = 0.1  # of the section's length, the first step of a stop
 WAIT_STEP = 4.0  # min, the first step of a wait
 MIN_STOP_STEP_KM = 0.005  # 5 m: the key rounds stops to metres
@@ -58,6 +66,11 @@ class Polish:
             for sign in (-1.0, 1.0):
                 d = np.zeros_like(self.x)
                 d[i] = sign * self.steps[i]
+                moves.append(d)
+        for i in range(2):  # a stop's step with a minute more of its wait: along the edge
+            for sign in (-1.0, 1.0):
+                d = np.zeros_like(self.x)
+                d[i], d[i + 2] = sign * self.steps[i], 1.0
                 moves.append(d)
         k = min(self.steps[2], self.steps[3])
         for sign in (-1.0, 1.0):
@@ -144,6 +157,7 @@ class CompassImprover:
             moved = np.flatnonzero(np.abs(batch[j][:GENES] - p.x[:GENES]) > 1e-9)
             p.x, p.value = space.to_road(results[j].params), values[j]
             p.steps[moved] = np.minimum(2 * p.steps[moved], 2 * p.first[moved])
+            p.spent = 0  # a polish ends after MAX_EVALS evaluations without an improvement
             self.polished.add(results[j].key)
         else:
             p.steps = p.steps / 2
