@@ -5,8 +5,11 @@ the architecture, not of the operators."""
 
 from __future__ import annotations
 
+import numpy as np
+
 from agents.search.base import Context
 from agents.search.ga import GAImprover
+from agents.search.space import latin_hypercube
 from population_store.protocol import Member, RunConfig
 from population_store.ranking import sort_members
 
@@ -17,9 +20,7 @@ class BaselineGA:
     kind = "baseline"
 
     def __init__(self, seed: int, population: int = 30, generations: int = 11) -> None:
-        from scipy.stats import qmc
-
-        self.sampler = qmc.LatinHypercube(d=7, seed=seed)
+        self.rng = np.random.default_rng(seed)
         self.population, self.generations = population, generations
         self.generation = 0
         self.current: list[Member] = []
@@ -30,7 +31,7 @@ class BaselineGA:
 
     def next_generation(self, ctx: Context) -> list[list[float]]:
         if self.generation == 0 or len(self.current) < 2:
-            return [ctx.space.from_unit(u) for u in self.sampler.random(self.population)]
+            return [ctx.space.from_unit(u) for u in latin_hypercube(self.rng, self.population)]
         elites = [m.params for m in self.current[:ELITES]]
         return elites + self.operators.children(self.current, ctx, n=self.population - len(elites))
 

@@ -12,7 +12,10 @@ plans are almost never feasible."""
 
 from __future__ import annotations
 
+import numpy as np
+
 from agents.search.base import Context
+from agents.search.space import latin_hypercube
 
 BATCH = 8
 TRICKLE = 2  # plans a step once the constructor has sampled a whole initial pool
@@ -22,9 +25,7 @@ class Constructor:
     kind = "constructor"
 
     def __init__(self, seed: int) -> None:
-        from scipy.stats import qmc  # heavy: imported by the one process that samples
-
-        self.sampler = qmc.LatinHypercube(d=7, seed=seed)
+        self.rng = np.random.default_rng(seed)
         self.sampled = 0
 
     def proposals(self, ctx: Context) -> list[list[float]]:
@@ -34,7 +35,7 @@ class Constructor:
         left = ctx.capacity - self.sampled  # of the initial pool
         n = min(short, BATCH, left) if left > 0 else min(short, TRICKLE)
         self.sampled += n
-        return [ctx.space.from_unit(u) for u in self.sampler.random(n)]
+        return [ctx.space.from_unit(u) for u in latin_hypercube(self.rng, n)]
 
     def step(self, ctx: Context) -> None:
         batch = self.proposals(ctx)

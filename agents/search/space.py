@@ -86,3 +86,11 @@ class ParamSpace:
         x = self.low + np.asarray(u) * self.span
         x[DEPOT] = 1 + min(int(u[DEPOT] * 3), 2)
         return self.clip(x)
+
+
+def latin_hypercube(rng: np.random.Generator, n: int, d: int = 7) -> np.ndarray:
+    """n points of the unit cube, one in each of n equal slices of every axis (a Latin
+    hypercube, as scipy.stats.qmc's): written here because importing scipy.stats costs about
+    0.9 s of CPU, spent while nine processes of a run start on two cores."""
+    slices = np.stack([rng.permutation(n) for _ in range(d)], axis=1)
+    return (slices + rng.random((n, d))) / n
