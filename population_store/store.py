@@ -17,8 +17,11 @@ Rules (both backends keep them):
 - The persistent backend commits before a method returns, so an acknowledged
   result survives a crash; reopened on the same database, it resumes the run.
 - Convergence: a round is ``population_size`` completed evaluations; the run stops
-  after ``rounds`` rounds in which the best feasible objective did not improve by more
-  than 0.01 min, or at the evaluation or wall-time limit.
+  after ``rounds`` rounds in which no depot's best feasible objective improved by more
+  than 0.01 min, or at the evaluation or wall-time limit. Each depot has its own basin
+  (model note): on scenario 2 the improvers walked d2's best down to a 28.07 corner while
+  d3's, polished later, ends at 24.7; counting the overall best alone stopped two of three
+  asynchronous dev runs (seeds 100-102) before d3 got there.
 Not thread-safe: the service serialises calls with a lock.
 """
 
@@ -28,7 +31,7 @@ import time
 from dataclasses import dataclass, field
 
 from population_store.protocol import Job, Member, RunConfig, SubmitItem
-from population_store.ranking import improves, member_from_evaluation, sort_members
+from population_store.ranking import IMPROVEMENT_MIN, improves, member_from_evaluation, sort_members
 
 
 @dataclass
@@ -61,6 +64,17 @@ class Completion:
     new_best: bool = False
 
 
+def improves_depot(member: Member, depot_best: dict[float, float]) -> bool:
+    """Record a feasible member in its depot's best; whether it beat it by more than the
+    improvement threshold (a depot's first feasible plan does)."""
+    if not member.feasible:
+        return False
+    depot = member.params[-1]
+    prev = depot_best.get(depot)
+    depot_best[depot] = member.objective_min if prev is None else min(prev, member.objective_min)
+    return prev is None or member.objective_min < prev - IMPROVEMENT_MIN
+
+
 class MemoryStore:
     """The store's logic with its state in memory; the base of the SQLite backend."""
 
@@ -75,7 +89,8 @@ class MemoryStore:
         self.agents: dict[str, AgentStats] = {}
         self.history: list[dict] = []
         self.best_key: str | None = None
-        self.last_improvement_eval = 0
+        self.last_improvement_eval = 0  # the last evaluation that improved a depot's best
+        self.depot_best: dict[float, float] = {}  # depot -> its best feasible objective
         self.seq = 0
         self.next_job_id = 1
         self.stop_reason: str | None = None
@@ -202,10 +217,11 @@ class MemoryStore:
         self.evaluations[key] = evaluation
         self.population.add(key)
         self.job_of_key.pop(key, None)
+        if improves_depot(member, self.depot_best):
+            self.last_improvement_eval = self.evaluated
         new_best = improves(member, self.best())
         if new_best:
             self.best_key = key
-            self.last_improvement_eval = self.evaluated
             self.agents.setdefault(job.agent, AgentStats("unknown")).improvements += 1
             entry = {
                 "t_s": member.created_s,

@@ -15,10 +15,10 @@ def _config(**kw) -> RunConfig:
     return RunConfig(run="r1", scenario={"name": "x"}, population_size=kw.pop("n", 3), **kw)
 
 
-def _ev(key: str, obj: float, feasible: bool = True, dropped: int = 0) -> dict:
+def _ev(key: str, obj: float, feasible: bool = True, dropped: int = 0, depot: float = 1.0) -> dict:
     return {
         "key": key,
-        "params": [0.0] * 7,
+        "params": [0.0] * 6 + [depot],
         "feasible": feasible,
         "objective_min": obj,
         "total_time_min": 100.0,
@@ -95,10 +95,12 @@ def test_stray_results_are_refused(make) -> None:
     assert s.evaluated == 0
 
 
-def _evaluate(s: MemoryStore, key: str, obj: float, feasible: bool = True, t: float = 1.0) -> None:
-    s.submit("ga-1", "ga", [(key, [0.0] * 7)])
+def _evaluate(
+    s: MemoryStore, key: str, obj: float, feasible: bool = True, t: float = 1.0, depot: float = 1.0
+) -> None:
+    s.submit("ga-1", "ga", [(key, [0.0] * 6 + [depot])])
     j = s.lease("w", now=t)
-    s.complete(j.job_id, key, _ev(key, obj, feasible, dropped=0 if feasible else 2), now=t)
+    s.complete(j.job_id, key, _ev(key, obj, feasible, dropped=0 if feasible else 2, depot=depot), now=t)
 
 
 def test_population_sorted_best_tracked_and_remove(make) -> None:
@@ -121,6 +123,24 @@ def test_convergence_after_rounds_without_improvement(make) -> None:
     _evaluate(s, "x9", 9.0)
     assert s.check_stop(now=1.0).startswith("converged")
     assert s.lease("w", now=2.0) is None
+
+
+def test_a_depot_best_improving_counts_as_progress_and_survives_a_reopen(tmp_path: Path) -> None:
+    """The overall best stays at 5.0 while depot 3's best walks down: the run goes on."""
+    db = tmp_path / "s.db"
+    s = SqliteStore(db, _config(n=2, rounds=2), now=0.0)
+    _evaluate(s, "a", 5.0, depot=2.0)
+    for i in range(6):
+        _evaluate(s, f"d3-{i}", 20.0 - i, depot=3.0)
+        assert s.check_stop(now=1.0) is None, i
+    s.close()
+    s = SqliteStore.create_or_open(db, _config(n=2, rounds=2))
+    assert s.depot_best == {2.0: 5.0, 3.0: 15.0}
+    for i in range(3):
+        _evaluate(s, f"late-{i}", 15.0, depot=3.0)  # no better than depot 3's best: not progress
+        assert s.check_stop(now=1.0) is None
+    _evaluate(s, "late-9", 16.0, depot=3.0)
+    assert s.check_stop(now=1.0).startswith("converged") and s.best().key == "a"
 
 
 def test_limits(make) -> None:
