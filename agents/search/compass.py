@@ -14,8 +14,11 @@ then 14 (11.9 against 10.5), and with less than about 46 min in all a plan is in
 so no step of one wait leads from the trap to the best. Measured on three such plans, the
 objective is the total wait plus a constant wherever the plan is feasible, and a total one
 minute shorter is feasible only for w1 in 11-14: so the first batch of a polish also tries a
-minute less in all, split every 4 min between the stops. It moves to the best plan that
-improves and doubles the steps it took, or halves every step when none does.
+minute less in all, split every 4 min between the stops, and so does the batch after a failed
+one at a plan where the splits were not tried yet (only at the start, a long polish walked
+into the trap and stayed: lockstep dev seed 102 ended at 12.06; with it, 10.38). It moves to
+the best plan that improves and doubles the steps it took, or halves every step when none
+does.
 
 Four edge moves step a stop together with a minute more of its own wait. On scenario 1 stop 2
 nearer its section's start is better (0.37 min per 50 m) but needs a longer w2 to stay
@@ -43,7 +46,7 @@ STOP_STEP = 0.1  # of the section's length, the first step of a stop
 WAIT_STEP = 4.0  # min, the first step of a wait
 MIN_STOP_STEP_KM = 0.005  # 5 m: the key rounds stops to metres
 GENES = 4  # s1, s2, w1, w2; the depot is held
-SPLIT_STEP_MIN = 4.0  # the first batch's splits of the total wait, this far apart
+SPLIT_STEP_MIN = 4.0  # the splits of the total wait, this far apart
 
 
 class Polish:
@@ -53,14 +56,16 @@ class Polish:
         self.start, self.x, self.value = start, x, penalised(start)
         self.steps, self.first, self.least = first.copy(), first, least
         self.spent = 0
-        self.scanned = False
+        self.scan_due = True  # the next batch adds the splits of a minute less of wait
+        self.scanned_at: np.ndarray | None = None  # where they were last tried
 
     def done(self) -> bool:
         return self.spent >= MAX_EVALS or bool(np.all(self.steps < self.least - 1e-12))
 
     def neighbours(self, lo: np.ndarray, hi: np.ndarray) -> list[np.ndarray]:
-        """Each gene one step either way, and minutes moved from one wait to the other; the
-        first call of a polish (only) adds the splits of a minute less of wait."""
+        """Each gene one step either way, the edge moves, minutes moved from one wait to the
+        other, and when a scan is due (the first batch, and after a failed batch at a plan
+        not scanned yet) the splits of a minute less of wait."""
         moves = []
         for i in range(GENES):
             for sign in (-1.0, 1.0):
@@ -77,8 +82,8 @@ class Polish:
             d = np.zeros_like(self.x)
             d[2], d[3] = sign * k, -sign * k
             moves.append(d)
-        if not self.scanned:  # the first batch also splits a minute less of wait every way
-            self.scanned = True
+        if self.scan_due:
+            self.scan_due, self.scanned_at = False, self.x.copy()
             total = self.x[2] + self.x[3] - 1
             for w1 in np.arange(lo[2], total - lo[3] + 1e-9, SPLIT_STEP_MIN):
                 d = np.zeros_like(self.x)
@@ -160,5 +165,6 @@ class CompassImprover:
             p.spent = 0  # a polish ends after MAX_EVALS evaluations without an improvement
             self.polished.add(results[j].key)
         else:
+            p.scan_due = p.scanned_at is None or not np.array_equal(p.scanned_at, p.x)
             p.steps = p.steps / 2
             p.steps[2:] = np.where(p.steps[2:] >= 1.0, np.floor(p.steps[2:]), p.steps[2:])
