@@ -385,6 +385,31 @@ def test_compass_follows_an_edge_that_no_single_gene_step_improves(space: ParamS
     assert r[1] - lo[1] < t0 / 2, f"stayed at {r[1] - lo[1]:.2f} km of {t0:.2f}"
 
 
+def test_compass_gives_way_to_a_much_better_plan_of_its_depot(space: ParamSpace) -> None:
+    """A polish runs while it improves; when another agent finds a plan of the same depot more
+    than a minute better, the next step polishes that one instead."""
+    from agents.search.compass import CompassImprover
+
+    lo, hi = space.road_bounds()
+
+    def slope(x: list[float]) -> tuple[float, bool]:
+        r = space.to_road(x)
+        return 60.0 + r[3] + (r[1] - lo[1]), True
+
+    start = space.from_road(np.array([lo[0], hi[1], 30.0, 40.0, 3.0]))
+    ctx = FakeContext(space, slope)
+    ctx.members = {"s": member("s", start, slope(start)[0])}
+    agent = CompassImprover()
+    agent.step(ctx)
+    assert agent.polish is not None and agent.polish.start.key == "s"
+    agent.step(ctx)
+    assert agent.polish.start.key == "s", "a polish that improves goes on"
+    other = space.from_road(np.array([lo[0], hi[1], 30.0, 10.0, 3.0]))
+    ctx.members["found"] = member("found", other, 20.0)  # found by another agent
+    agent.step(ctx)
+    assert agent.polish.start.key == "found"
+
+
 def test_compass_repairs_a_depot_that_has_no_feasible_plan(space: ParamSpace) -> None:
     """d1's only plans exceed the UGV's energy (farther out on stop 1 is worse): its least
     infeasible plan is polished right after the best, and the walk reaches a feasible d1 plan."""

@@ -46,6 +46,7 @@ STOP_STEP = 0.1  # of the section's length, the first step of a stop
 WAIT_STEP = 4.0  # min, the first step of a wait
 MIN_STOP_STEP_KM = 0.005  # 5 m: the key rounds stops to metres
 GENES = 4  # s1, s2, w1, w2; the depot is held
+OVERTAKEN_MIN = 1.0  # min: a polish gives way to a plan of its depot this much better
 SPLIT_STEP_MIN = 4.0  # the splits of the total wait, this far apart
 
 
@@ -58,6 +59,15 @@ class Polish:
         self.spent = 0
         self.scan_due = True  # the next batch adds the splits of a minute less of wait
         self.scanned_at: np.ndarray | None = None  # where they were last tried
+
+    def overtaken(self, pop: list[Member]) -> bool:
+        """Whether another agent has found a better feasible plan of this depot than the
+        polish's: a polish runs while it improves, and on scenario 2 one from the first
+        plan (61.2) went on for 150 evaluations while the pool's best of its depot was 29.8.
+        By more than OVERTAKEN_MIN: the NM walks the same basin a step at a time, and each
+        restart gives up the steps a polish has learnt."""
+        depot, bar = self.x[-1], self.value - OVERTAKEN_MIN
+        return any(m.feasible and m.params[-1] == depot and penalised(m) < bar for m in pop)
 
     def done(self) -> bool:
         return self.spent >= MAX_EVALS or bool(np.all(self.steps < self.least - 1e-12))
@@ -143,8 +153,9 @@ class CompassImprover:
         return None
 
     def step(self, ctx: Context) -> None:
-        if self.polish is None or self.polish.done():
-            self.polish = self.begin(ctx.population(), ctx)
+        pop = ctx.population()
+        if self.polish is None or self.polish.done() or self.polish.overtaken(pop):
+            self.polish = self.begin(pop, ctx)
             if self.polish is None:
                 ctx.wait_for_change(2.0)
                 return
