@@ -41,7 +41,11 @@ from agents.search.nelder_mead import start_candidates
 from population_store.protocol import Member
 from population_store.ranking import FAILED_DROPPED
 
-MAX_EVALS = 64  # a polish ends this many evaluations after its last improvement
+# A polish ends this many evaluations after its last improvement: at 64 a stalled polish of the
+# best held a third of the workers for as long as the run's convergence window is left for the
+# other depots (asynchronous scenario 2, dev seeds 100-102: 3 of 3 reached d3's 24.7 at 32, 2
+# of 3 at 64; lockstep seeds 100-104 gave the same evaluations to the GA's final at both).
+MAX_EVALS = 32
 STOP_STEP = 0.1  # of the section's length, the first step of a stop
 WAIT_STEP = 4.0  # min, the first step of a wait
 MIN_STOP_STEP_KM = 0.005  # 5 m: the key rounds stops to metres
@@ -123,7 +127,7 @@ class CompassImprover:
         that found d2's best, b2@11295 and w2 = 13, and never d1's 91.3 (d1 needs the same b2
         and w2 with stop 1 nearer the junction; its random plans exceed the UGV's energy). It
         did not rescue that run: in lockstep it changed none of the five dev runs, since its
-        repairs stayed over the energy within a polish's 64 evaluations."""
+        repairs stayed over the energy within a polish of then 64 evaluations."""
         feasible = [m for m in pop if m.feasible]
         depots = {m.params[-1] for m in feasible}
         repairs, seen = [], set()
