@@ -42,9 +42,10 @@ from population_store.protocol import Member
 from population_store.ranking import FAILED_DROPPED
 
 # A polish ends this many evaluations after its last improvement: at 64 a stalled polish of the
-# best held a third of the workers for as long as the run's convergence window is left for the
-# other depots (asynchronous scenario 2, dev seeds 100-102: 3 of 3 reached d3's 24.7 at 32, 2
-# of 3 at 64; lockstep seeds 100-104 gave the same evaluations to the GA's final at both).
+# best held the compass's share of the workers (about a quarter) for much of the 150
+# evaluations the convergence window leaves for the other depots (asynchronous scenario 2, dev
+# seeds 100-102: 3 of 3 reached d3's 24.7 at 32, 2 of 3 at 64; lockstep seeds 100-104 gave the
+# same evaluations to the GA's final at both).
 MAX_EVALS = 32
 STOP_STEP = 0.1  # of the section's length, the first step of a stop
 WAIT_STEP = 4.0  # min, the first step of a wait
