@@ -11,7 +11,7 @@ import sqlite3
 from pathlib import Path
 
 from population_store.protocol import Member, RunConfig
-from population_store.store import AgentStats, JobState, MemoryStore, improves_depot
+from population_store.store import AgentStats, JobState, MemoryStore, record_depot_best
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (k TEXT PRIMARY KEY, v TEXT NOT NULL);
@@ -103,7 +103,7 @@ class SqliteStore(MemoryStore):
         for key, member, evaluation in self.db.execute("SELECT key, member, evaluation FROM archive"):
             self.archive[key] = Member.model_validate_json(member)
             self.evaluations[key] = json.loads(evaluation)
-            improves_depot(self.archive[key], self.depot_best)
+            record_depot_best(self.archive[key], self.depot_best)
         self.population = {k for (k,) in self.db.execute("SELECT key FROM population")}
         for agent, kind, asked, imp in self.db.execute("SELECT agent, kind, asked, improvements FROM agents"):
             self.agents[agent] = AgentStats(kind, asked, imp)

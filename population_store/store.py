@@ -64,7 +64,7 @@ class Completion:
     new_best: bool = False
 
 
-def improves_depot(member: Member, depot_best: dict[float, float]) -> bool:
+def record_depot_best(member: Member, depot_best: dict[float, float]) -> bool:
     """Record a feasible member in its depot's best; whether it beat it by more than the
     improvement threshold (a depot's first feasible plan does)."""
     if not member.feasible:
@@ -217,7 +217,7 @@ class MemoryStore:
         self.evaluations[key] = evaluation
         self.population.add(key)
         self.job_of_key.pop(key, None)
-        if improves_depot(member, self.depot_best):
+        if record_depot_best(member, self.depot_best):
             self.last_improvement_eval = self.evaluated
         new_best = improves(member, self.best())
         if new_best:
