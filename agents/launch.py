@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from agents.run import die_with_parent
+from agents.run import AGENT_KINDS, die_with_parent
 from agents.teamfile import TeamFile
 
 HEALTHY_S = 60.0
@@ -75,7 +75,7 @@ def process_specs(team: TeamFile) -> list[Supervised]:
             if value is not None:
                 args += [flag, str(value)]
         specs.append(Supervised("store", args))
-    for kind in ("constructor", "ga", "nm", "compass", "destroyer"):
+    for kind in AGENT_KINDS:
         for i in range(getattr(team.agents, kind)):
             specs.append(Supervised(f"{kind}{i}", ["agent", kind, *bus]))
     for i in range(team.worker_count):

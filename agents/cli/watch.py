@@ -15,6 +15,7 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
+from agents.run import AGENT_KINDS
 from population_store.bus import Keys, request_retry
 from population_store.protocol import (
     Member,
@@ -27,7 +28,7 @@ from population_store.protocol import (
 )
 from population_store.ranking import sort_members
 
-ROLES = ("store", "worker", "constructor", "ga", "nm", "compass", "destroyer")
+ROLES = ("store", "worker", *AGENT_KINDS)
 
 
 class Watcher:

@@ -38,6 +38,7 @@ import numpy as np
 
 from agents.search.base import Context, penalised
 from agents.search.nelder_mead import start_candidates
+from agents.search.space import DEPOT
 from population_store.protocol import Member
 from population_store.ranking import FAILED_DROPPED
 
@@ -72,7 +73,7 @@ class Polish:
         By more than OVERTAKEN_MIN: the NM walks the same basin a step at a time, and each
         restart gives up the steps a polish has learnt."""
         depot, bar = self.x[-1], self.value - OVERTAKEN_MIN
-        return any(m.feasible and m.params[-1] == depot and penalised(m) < bar for m in pop)
+        return any(m.feasible and m.params[DEPOT] == depot and penalised(m) < bar for m in pop)
 
     def done(self) -> bool:
         return self.spent >= MAX_EVALS or bool(np.all(self.steps < self.least - 1e-12))
@@ -130,10 +131,10 @@ class CompassImprover:
         did not rescue that run: in lockstep it changed none of the five dev runs, since its
         repairs stayed over the energy within a polish of then 64 evaluations."""
         feasible = [m for m in pop if m.feasible]
-        depots = {m.params[-1] for m in feasible}
+        depots = {m.params[DEPOT] for m in feasible}
         repairs, seen = [], set()
         for m in pop:
-            d = m.params[-1]
+            d = m.params[DEPOT]
             if not m.feasible and m.dropped < FAILED_DROPPED and d not in depots and d not in seen:
                 seen.add(d)
                 repairs.append(m)
