@@ -283,11 +283,72 @@ def test_nelder_mead_starts_from_unpolished_members_and_other_depots(space: Para
     picks = []
     for _ in range(3):
         m = nm.choose(sort_members([a, b, c]), rng)
-        nm.polished.add(m.key)
+        nm.polished.add(m)
         picks.append(m.key)
     assert picks == ["a", "c", "b"]
     restarts = {nm.choose(sort_members([a, b, c]), np.random.default_rng(i)).key for i in range(20)}
     assert restarts == {"a", "b", "c"}  # then restarts from any of them
+
+
+def test_a_plan_that_ties_a_polished_start_of_its_depot_counts_as_polished(space: ParamSpace) -> None:
+    """Scenario 2's d2 plateau: plans at the same objective that differ in w1 alone. Once one of
+    them has been polished, the local searches move on to the other depot's best."""
+    from agents.search.compass import CompassImprover
+
+    first = member("p1", [1.0] * 6 + [2.0], 28.07)
+    tie = member("p2", [2.0] * 6 + [2.0], 28.075).model_copy(update={"total_time_min": 90.0})
+    other = member("d3", [1.0] * 6 + [3.0], 32.65)
+    nm = NelderMeadImprover()
+    nm.polished.add(first)
+    pool = sort_members([first, tie, other])
+    assert pool[0].key == "p2"  # the tie ranks first by its shorter total time
+    assert tie in nm.polished and other not in nm.polished
+    assert nm.choose(pool, np.random.default_rng(0)).key == "d3"
+    better = member("p3", [3.0] * 6 + [2.0], 28.0)
+    assert better not in nm.polished  # better by more than the threshold: a new start
+    compass = CompassImprover()
+    compass.polished.add(first)
+    assert compass.begin(pool, FakeContext(space, lambda x: (0.0, True))).start.key == "d3"
+
+
+def test_nelder_mead_ends_a_polish_that_stops_improving(space: ParamSpace) -> None:
+    """On a plateau a polish gives up after STALL_EVALS evaluations, not its whole budget."""
+    from agents.search.nelder_mead import MAX_EVALS, STALL_EVALS
+
+    ctx = FakeContext(space, lambda x: (28.07, True))
+    start = list(space.clip([10.0, 5.0, 8.0, 9.0, 20.0, 20.0, 2.0]))
+    ctx.members = {"s": member("s", start, 28.07)}
+    NelderMeadImprover().step(ctx)
+    assert STALL_EVALS < MAX_EVALS and len(ctx.asked) == STALL_EVALS
+
+    ctx = FakeContext(space, lambda x: (sum(x), True))  # improving: runs its whole budget
+    ctx.members = {"s": member("s", start, sum(start))}
+    NelderMeadImprover().step(ctx)
+    assert len(ctx.asked) > STALL_EVALS
+
+
+def test_compass_polls_a_chunk_at_a_time_and_repeats_the_move_that_improved(space: ParamSpace) -> None:
+    """Opportunistic polling: a step evaluates at most CHUNK plans, moves at the first that
+    improves, and the next poll starts with that move's direction (with the doubled step)."""
+    from agents.search.compass import CHUNK, CompassImprover
+
+    lo, hi = space.road_bounds()
+
+    def downhill(x: list[float]) -> tuple[float, bool]:
+        return 50.0 + space.to_road(x)[1], True  # better nearer stop 2's section start
+
+    start = space.from_road(np.array([lo[0], hi[1], 20.0, 20.0, 2.0]))
+    ctx = FakeContext(space, downhill)
+    ctx.members = {"s": member("s", start, downhill(start)[0])}
+    agent = CompassImprover()
+    agent.step(ctx)
+    assert len(ctx.asked) <= CHUNK
+    moved = space.to_road(ctx.population()[0].params)
+    assert moved[1] < hi[1]
+    agent.step(ctx)
+    first_of_next = space.to_road(ctx.asked[len(ctx.asked) - CHUNK])
+    assert first_of_next[1] < moved[1] and np.allclose(first_of_next[[0, 2, 3]], moved[[0, 2, 3]])
+    assert hi[1] - first_of_next[1] > 2.5 * (hi[1] - moved[1])  # the step doubled
 
 
 def test_baseline_runs_whole_generations_keeps_elites_then_stops(space: ParamSpace) -> None:
@@ -343,7 +404,7 @@ def test_compass_walks_down_to_the_feasible_edge_and_holds_the_depot(space: Para
     ctx = FakeContext(space, edge)
     ctx.members = {"s": member("s", start, edge(start)[0])}
     agent = CompassImprover()
-    for _ in range(40):
+    for _ in range(200):  # steps of a chunk of the poll each
         agent.step(ctx)
     best = ctx.population()[0]
     r = space.to_road(best.params)
@@ -379,7 +440,7 @@ def test_compass_follows_an_edge_that_no_single_gene_step_improves(space: ParamS
     ctx = FakeContext(space, ridge)
     ctx.members = {"s": member("s", start, ridge(start)[0])}
     agent = CompassImprover()
-    for _ in range(60):
+    for _ in range(300):
         agent.step(ctx)
     r = space.to_road(ctx.population()[0].params)
     assert r[1] - lo[1] < t0 / 2, f"stayed at {r[1] - lo[1]:.2f} km of {t0:.2f}"
@@ -434,7 +495,7 @@ def test_compass_repairs_a_depot_that_has_no_feasible_plan(space: ParamSpace) ->
         ctx.members[key] = member(key, x, obj, feasible).model_copy(update={"ugv_over_mj": over})
     assert [m.key for m in CompassImprover.starts(ctx.population())] == ["d2", "d1"]
     agent = CompassImprover()
-    for _ in range(30):
+    for _ in range(150):
         agent.step(ctx)
     best = ctx.population()[0]
     assert best.feasible and best.params[6] == 1.0 and best.objective_min < 100.0

@@ -16,9 +16,10 @@ objective is the total wait plus a constant wherever the plan is feasible, and a
 minute shorter is feasible only for w1 in 11-14: so the first batch of a polish also tries a
 minute less in all, split every 4 min between the stops, and so does the batch after a failed
 one at a plan where the splits were not tried yet (only at the start, a long polish walked
-into the trap and stayed: lockstep dev seed 102 ended at 12.06; with it, 10.38). It moves to
-the best plan that improves and doubles the steps it took, or halves every step when none
-does.
+into the trap and stayed: lockstep dev seed 102 ended at 12.06; with it, 10.38). The plans of a
+poll are evaluated CHUNK at a time, the direction of the last move first; the polish moves to
+the best plan of the first chunk that improves and doubles the steps it took, or halves every
+step when no plan of the poll does.
 
 Four edge moves step a stop together with a minute more of its own wait. On scenario 1 stop 2
 nearer its section's start is better (0.37 min per 50 m) but needs a longer w2 to stay
@@ -37,7 +38,7 @@ from __future__ import annotations
 import numpy as np
 
 from agents.search.base import Context, penalised
-from agents.search.nelder_mead import start_candidates
+from agents.search.nelder_mead import Polished, start_candidates
 from agents.search.space import DEPOT
 from population_store.protocol import Member
 from population_store.ranking import FAILED_DROPPED
@@ -54,6 +55,12 @@ MIN_STOP_STEP_KM = 0.005  # 5 m: the key rounds stops to metres
 GENES = 4  # s1, s2, w1, w2; the depot is held
 OVERTAKEN_MIN = 1.0  # min: a polish gives way to a plan of its depot this much better
 SPLIT_STEP_MIN = 4.0  # the splits of the total wait, this far apart
+# Plans a step: a poll is evaluated a chunk at a time and moves at the first chunk that
+# improves (opportunistic polling), the direction of the last move first. The store leases
+# one job of each agent in turn, so a whole batch of 14-26 plans took 60-100 of the run's
+# evaluations (asynchronous scenario 2, dev seed 100), long enough for the GA to find a plan
+# of the polish's depot a minute better, which made the polish give way with its batch unused.
+CHUNK = 4
 
 
 class Polish:
@@ -63,6 +70,8 @@ class Polish:
         self.start, self.x, self.value = start, x, penalised(start)
         self.steps, self.first, self.least = first.copy(), first, least
         self.spent = 0
+        self.pending: list[np.ndarray] = []  # the rest of the current poll
+        self.last: np.ndarray | None = None  # the signs of the last move that improved
         self.scan_due = True  # the next batch adds the splits of a minute less of wait
         self.scanned_at: np.ndarray | None = None  # where they were last tried
 
@@ -76,6 +85,9 @@ class Polish:
         return any(m.feasible and m.params[DEPOT] == depot and penalised(m) < bar for m in pop)
 
     def done(self) -> bool:
+        """Between polls only: a poll under way is finished first."""
+        if self.pending:
+            return False
         return self.spent >= MAX_EVALS or bool(np.all(self.steps < self.least - 1e-12))
 
     def neighbours(self, lo: np.ndarray, hi: np.ndarray) -> list[np.ndarray]:
@@ -111,6 +123,8 @@ class Polish:
             y[2:4] = np.round(y[2:4])
             if np.any(np.abs(y - self.x) > 1e-9) and not any(np.array_equal(y, o) for o in out):
                 out.append(y)
+        if self.last is not None:  # the last move's direction first (a stable sort)
+            out.sort(key=lambda y: not np.array_equal(np.sign(np.round(y - self.x, 9))[:GENES], self.last))
         return out
 
 
@@ -118,7 +132,7 @@ class CompassImprover:
     kind = "compass"
 
     def __init__(self) -> None:
-        self.polished: set[str] = set()
+        self.polished = Polished()
         self.polish: Polish | None = None
 
     @staticmethod
@@ -149,8 +163,8 @@ class CompassImprover:
         if not any(m.feasible for m in pop):
             return None
         for m in self.starts(pop):
-            if m.key not in self.polished:
-                self.polished.add(m.key)
+            if m not in self.polished:
+                self.polished.add(m)
                 lo, hi = ctx.space.road_bounds()
                 length = hi[:2] - lo[:2]
                 first = np.array([*(STOP_STEP * length), WAIT_STEP, WAIT_STEP])
@@ -167,21 +181,25 @@ class CompassImprover:
                 return
         p, space = self.polish, ctx.space
         lo, hi = space.road_bounds()
-        batch = p.neighbours(lo, hi)
-        if not batch:
-            p.steps = p.steps / 2
-            return
-        results = ctx.evaluate([space.from_road(y) for y in batch])
-        p.spent += len(batch)
+        if not p.pending:
+            p.pending = p.neighbours(lo, hi)
+            if not p.pending:
+                p.steps = p.steps / 2
+                return
+        chunk, p.pending = p.pending[:CHUNK], p.pending[CHUNK:]
+        results = ctx.evaluate([space.from_road(y) for y in chunk])
+        p.spent += len(chunk)
         values = [penalised(m) for m in results]
         j = int(np.argmin(values))
         if values[j] < p.value - 1e-9 and results[j] is not None:
-            moved = np.flatnonzero(np.abs(batch[j][:GENES] - p.x[:GENES]) > 1e-9)
-            p.x, p.value = space.to_road(results[j].params), values[j]
+            delta = chunk[j][:GENES] - p.x[:GENES]
+            moved = np.flatnonzero(np.abs(delta) > 1e-9)
+            p.x, p.value, p.pending = space.to_road(results[j].params), values[j], []
+            p.last = np.sign(np.round(delta, 9))
             p.steps[moved] = np.minimum(2 * p.steps[moved], 2 * p.first[moved])
             p.spent = 0  # a polish ends after MAX_EVALS evaluations without an improvement
-            self.polished.add(results[j].key)
-        else:
+            self.polished.add(results[j])
+        elif not p.pending:  # the whole poll failed
             p.scan_due = p.scanned_at is None or not np.array_equal(p.scanned_at, p.x)
             p.steps = p.steps / 2
             p.steps[2:] = np.where(p.steps[2:] >= 1.0, np.floor(p.steps[2:]), p.steps[2:])

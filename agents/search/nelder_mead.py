@@ -3,19 +3,51 @@ held), each function value an evaluation job. Each polish starts from the best m
 not polished yet among the overall best, the best of each depot and the next few: re-polishing
 an unchanged best wastes the budget, and the best of another depot may sit in a better basin.
 When all of those are done it restarts from one of them with a fresh random simplex, so ties
-and plateaus do not stall it."""
+and plateaus do not stall it. A plan that ties with a polished start of its depot counts as
+polished (``Polished``)."""
 
 from __future__ import annotations
+
+import contextlib
 
 import numpy as np
 
 from agents.search.base import Context, penalised
 from agents.search.space import DEPOT
 from population_store.protocol import Member
+from population_store.ranking import IMPROVEMENT_MIN
 
 MAX_EVALS = 40
+# A polish also ends after this many evaluations without an improvement (two simplexes' worth):
+# on scenario 2 (asynchronous dev seed 101) a polish from d2's 28.07 spent its 40 evaluations
+# on plans that tie it (flat in w1 and stop 1 there) while d3's best waited for a polish.
+STALL_EVALS = 14
 SIMPLEX_SCALE = 0.1  # of each gene's range
 TOP = 4  # the next best members a polish may start from
+
+
+class Polished:
+    """The plans a local search has started from (or walked to). A feasible plan of the same
+    depot whose objective is within IMPROVEMENT_MIN of one of them counts as polished too: it
+    is the same plateau. Measured on scenario 2 (asynchronous dev seed 101): the NM's walk left
+    fourteen d2 plans at 28.07 that differ in w1 alone, each a new best by its total time; the
+    NM and the compass polished them in turn, d3's best (32.65) was never polished, and the run
+    stopped at 28.07 where d3's basin ends at 24.7."""
+
+    def __init__(self) -> None:
+        self.keys: set[str] = set()
+        self.values: dict[float, list[float]] = {}
+
+    def add(self, m: Member) -> None:
+        self.keys.add(m.key)
+        if m.feasible:
+            self.values.setdefault(m.params[DEPOT], []).append(m.objective_min)
+
+    def __contains__(self, m: Member) -> bool:
+        if m.key in self.keys:
+            return True
+        ties = self.values.get(m.params[DEPOT], ()) if m.feasible else ()
+        return any(abs(v - m.objective_min) <= IMPROVEMENT_MIN for v in ties)
 
 
 def start_candidates(feasible: list[Member]) -> list[Member]:
@@ -35,12 +67,12 @@ class NelderMeadImprover:
     # for at most one job of each other agent (in submission order alone it got 45 of 380).
 
     def __init__(self) -> None:
-        self.polished: set[str] = set()
+        self.polished = Polished()
 
     def choose(self, feasible: list[Member], rng: np.random.Generator) -> Member:
         candidates = start_candidates(feasible)
         for m in candidates:
-            if m.key not in self.polished:
+            if m not in self.polished:
                 return m
         return candidates[int(rng.integers(len(candidates)))]
 
@@ -53,7 +85,7 @@ class NelderMeadImprover:
             return
         space, rng = ctx.space, ctx.rng
         best = self.choose(pop, rng)
-        self.polished.add(best.key)
+        self.polished.add(best)
         depot = best.params[DEPOT]
         x0 = np.array(best.params[:DEPOT])
         span = space.span[:DEPOT]
@@ -61,14 +93,28 @@ class NelderMeadImprover:
         simplex = np.vstack([x0, x0 + np.diag(steps)])
         simplex = np.clip(simplex, space.low[:DEPOT], space.high[:DEPOT])
 
+        walk = {"best": penalised(best), "since": 0}
+
         def f(x: np.ndarray) -> float:
             (m,) = ctx.evaluate([space.clip([*x, depot])])
-            return penalised(m)
+            value = penalised(m)
+            if value < walk["best"] - IMPROVEMENT_MIN:
+                walk["best"], walk["since"] = value, 0
+            else:
+                walk["since"] += 1
+                if walk["since"] >= STALL_EVALS:
+                    raise _Stalled
+            return value
 
-        minimize(
-            f,
-            x0,
-            method="Nelder-Mead",
-            bounds=list(zip(space.low[:DEPOT], space.high[:DEPOT], strict=True)),
-            options={"maxfev": MAX_EVALS, "initial_simplex": simplex, "xatol": 1e-3, "fatol": 0.01},
-        )
+        with contextlib.suppress(_Stalled):
+            minimize(
+                f,
+                x0,
+                method="Nelder-Mead",
+                bounds=list(zip(space.low[:DEPOT], space.high[:DEPOT], strict=True)),
+                options={"maxfev": MAX_EVALS, "initial_simplex": simplex, "xatol": 1e-3, "fatol": 0.01},
+            )
+
+
+class _Stalled(Exception):
+    """Raised from the objective to end a polish that has stopped improving."""
