@@ -6,15 +6,15 @@ feasible, then falls off a cliff into infeasibility; it is flat in stop 1 and w1
 1, and on scenario 2 a 250 m step of stop 1 along the road is the difference between 22.8,
 24.8 and infeasible. The best plans sit on the edge of the feasible region, with waits that
 are whole minutes. A simplex over continuous genes rounds most of its steps of a wait to the
-same plan (a plateau) and spends one evaluation at a time; a compass step tries each of the
+same plan (a plateau) and spends one evaluation at a time; a compass poll tries each of the
 four genes one step either way (stops along their section, waits by whole minutes), eight
-plans a batch that keep the workers busy, and two more that move minutes from one wait to
-the other: on scenario 3 the best plans wait 12-14 then 31-34 min, a trap waits about 33
+plans, and two more that move minutes from one wait to the other: on scenario 3 the best
+plans wait 12-14 then 31-34 min, a trap waits about 33
 then 14 (11.9 against 10.5), and with less than about 46 min in all a plan is infeasible,
 so no step of one wait leads from the trap to the best. Measured on three such plans, the
 objective is the total wait plus a constant wherever the plan is feasible, and a total one
-minute shorter is feasible only for w1 in 11-14: so the first batch of a polish also tries a
-minute less in all, split every 4 min between the stops, and so does the batch after a failed
+minute shorter is feasible only for w1 in 11-14: so the first poll of a polish also tries a
+minute less in all, split every 4 min between the stops, and so does the poll after a failed
 one at a plan where the splits were not tried yet (only at the start, a long polish walked
 into the trap and stayed: lockstep dev seed 102 ended at 12.06; with it, 10.38). The plans of a
 poll are evaluated CHUNK at a time, the direction of the last move first; the polish moves to
@@ -72,7 +72,7 @@ class Polish:
         self.spent = 0
         self.pending: list[np.ndarray] = []  # the rest of the current poll
         self.last: np.ndarray | None = None  # the signs of the last move that improved
-        self.scan_due = True  # the next batch adds the splits of a minute less of wait
+        self.scan_due = True  # the next poll adds the splits of a minute less of wait
         self.scanned_at: np.ndarray | None = None  # where they were last tried
 
     def overtaken(self, pop: list[Member]) -> bool:
@@ -92,7 +92,7 @@ class Polish:
 
     def neighbours(self, lo: np.ndarray, hi: np.ndarray) -> list[np.ndarray]:
         """Each gene one step either way, the edge moves, minutes moved from one wait to the
-        other, and when a scan is due (the first batch, and after a failed batch at a plan
+        other, and when a scan is due (the first poll, and after a failed poll at a plan
         not scanned yet) the splits of a minute less of wait."""
         moves = []
         for i in range(GENES):
