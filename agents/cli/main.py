@@ -145,6 +145,15 @@ ConnectOpt = Annotated[list[str], typer.Option("--connect", help="zenoh endpoint
 ListenOpt = Annotated[list[str], typer.Option("--listen", help="zenoh endpoint(s) to listen on")]
 ConfigOpt = Annotated[Path | None, typer.Option("--config", help="a zenoh JSON5 config file")]
 RunOpt = Annotated[str, typer.Option("--run", help="the run id to join")]
+# Options that several commands share, declared once.
+ScenarioOpt = Annotated[str, typer.Option(help="a built-in name or a .toml/.json file")]
+WorkersOpt = Annotated[int, typer.Option(help="evaluation workers (default: cores)")]
+TimeLimitOpt = Annotated[float | None, typer.Option("--time-limit", help="inner solver wall time (s)")]
+BudgetOpt = Annotated[int | None, typer.Option(help="inner solver deterministic budget")]
+MaxEvalsOpt = Annotated[int | None, typer.Option(help="stop after this many evaluations")]
+MaxMinutesOpt = Annotated[float | None, typer.Option(help="stop after this many minutes")]
+RouterOpt = Annotated[str | None, typer.Option(help="the router's endpoint (default: a free loopback port)")]
+EvaluatorOpt = Annotated[str, typer.Option(help="inner, or sleep:SECONDS (a stand-in for tests)")]
 
 
 def _bus(connect: list[str], listen: list[str], config: Path | None) -> BusOptions:
@@ -194,11 +203,11 @@ def store_cmd(
     scenario: Annotated[str, typer.Option(help="for a new run")] = "scenario1",
     population_size: Annotated[int, typer.Option(help="for a new run")] = 30,
     rounds: Annotated[int, typer.Option(help="rounds without improvement before stopping")] = 5,
-    max_evals: Annotated[int | None, typer.Option(help="stop after this many evaluations")] = None,
-    max_minutes: Annotated[float | None, typer.Option(help="stop after this many minutes")] = None,
+    max_evals: MaxEvalsOpt = None,
+    max_minutes: MaxMinutesOpt = None,
     seed: int = 0,
-    time_limit: Annotated[float | None, typer.Option("--time-limit", help="inner solver wall time")] = None,
-    budget: Annotated[int | None, typer.Option(help="inner solver deterministic budget")] = None,
+    time_limit: TimeLimitOpt = None,
+    budget: BudgetOpt = None,
 ) -> None:
     """Serve the population store of a run (creates it on a new database, resumes an old one).
 
@@ -228,7 +237,7 @@ def worker_cmd(
     connect: ConnectOpt = [],  # noqa: B006
     listen: ListenOpt = [],  # noqa: B006
     config: ConfigOpt = None,
-    evaluator: Annotated[str, typer.Option(help="inner, or sleep:SECONDS (a stand-in for tests)")] = "inner",
+    evaluator: EvaluatorOpt = "inner",
 ) -> None:
     """Lease evaluation jobs and solve them with the inner solver.
 
@@ -265,24 +274,20 @@ def agent_cmd(
 @app.command("run")
 @one_line_errors
 def run_cmd(
-    scenario: Annotated[str, typer.Option(help="a built-in name or a .toml/.json file")] = "scenario1",
-    workers: Annotated[int, typer.Option(help="evaluation workers (default: cores)")] = os.cpu_count() or 1,
+    scenario: ScenarioOpt = "scenario1",
+    workers: WorkersOpt = os.cpu_count() or 1,
     seed: int = 0,
-    max_evals: Annotated[int | None, typer.Option(help="stop after this many evaluations")] = None,
-    max_minutes: Annotated[float | None, typer.Option(help="stop after this many minutes")] = None,
-    time_limit: Annotated[
-        float | None, typer.Option("--time-limit", help="inner solver wall time (s)")
-    ] = None,
-    budget: Annotated[int | None, typer.Option(help="inner solver deterministic budget")] = None,
+    max_evals: MaxEvalsOpt = None,
+    max_minutes: MaxMinutesOpt = None,
+    time_limit: TimeLimitOpt = None,
+    budget: BudgetOpt = None,
     population_size: int = 30,
     rounds: Annotated[int, typer.Option(help="rounds of n evaluations without improvement")] = 5,
     out: Annotated[Path, typer.Option(help="where result.json and store.sqlite go")] = Path("out"),
-    listen: Annotated[
-        str | None, typer.Option(help="the router's endpoint (default: a free loopback port)")
-    ] = None,
+    listen: RouterOpt = None,
     run: Annotated[str | None, typer.Option("--run", help="the run id (default: a new one)")] = None,
     resume: Annotated[bool, typer.Option(help="continue the run recorded in --out")] = False,
-    evaluator: Annotated[str, typer.Option(help="inner, or sleep:SECONDS")] = "inner",
+    evaluator: EvaluatorOpt = "inner",
     lockstep: Annotated[
         bool,
         typer.Option(
@@ -363,21 +368,17 @@ def _print_result(result: dict, out: Path) -> None:
 @app.command("baseline")
 @one_line_errors
 def baseline_cmd(
-    scenario: Annotated[str, typer.Option(help="a built-in name or a .toml/.json file")] = "scenario1",
-    workers: Annotated[int, typer.Option(help="evaluation workers (default: cores)")] = os.cpu_count() or 1,
+    scenario: ScenarioOpt = "scenario1",
+    workers: WorkersOpt = os.cpu_count() or 1,
     seed: int = 0,
-    time_limit: Annotated[
-        float | None, typer.Option("--time-limit", help="inner solver wall time (s)")
-    ] = None,
-    budget: Annotated[int | None, typer.Option(help="inner solver deterministic budget")] = None,
+    time_limit: TimeLimitOpt = None,
+    budget: BudgetOpt = None,
     population_size: int = 30,
     generations: Annotated[int, typer.Option(help="generations (the paper: up to 11)")] = 11,
-    max_minutes: Annotated[float | None, typer.Option(help="stop after this many minutes")] = None,
+    max_minutes: MaxMinutesOpt = None,
     out: Annotated[Path, typer.Option(help="where result.json and store.sqlite go")] = Path("out-baseline"),
-    listen: Annotated[
-        str | None, typer.Option(help="the router's endpoint (default: a free loopback port)")
-    ] = None,
-    evaluator: Annotated[str, typer.Option(help="inner, or sleep:SECONDS")] = "inner",
+    listen: RouterOpt = None,
+    evaluator: EvaluatorOpt = "inner",
     lockstep: Annotated[
         bool,
         typer.Option(
