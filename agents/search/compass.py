@@ -63,6 +63,12 @@ SPLIT_STEP_MIN = 4.0  # the splits of the total wait, this far apart
 CHUNK = 4
 
 
+def _direction(delta: np.ndarray) -> np.ndarray:
+    """The signs of a move's four genes (rounding off float noise): a poll puts the move in the
+    direction of the last improvement first."""
+    return np.sign(np.round(delta[:GENES], 9))
+
+
 class Polish:
     """One pattern search from a start plan."""
 
@@ -124,7 +130,7 @@ class Polish:
             if np.any(np.abs(y - self.x) > 1e-9) and not any(np.array_equal(y, o) for o in out):
                 out.append(y)
         if self.last is not None:  # the last move's direction first (a stable sort)
-            out.sort(key=lambda y: not np.array_equal(np.sign(np.round(y - self.x, 9))[:GENES], self.last))
+            out.sort(key=lambda y: not np.array_equal(_direction(y - self.x), self.last))
         return out
 
 
@@ -195,7 +201,7 @@ class CompassImprover:
             delta = chunk[j][:GENES] - p.x[:GENES]
             moved = np.flatnonzero(np.abs(delta) > 1e-9)
             p.x, p.value, p.pending = space.to_road(results[j].params), values[j], []
-            p.last = np.sign(np.round(delta, 9))
+            p.last = _direction(delta)
             p.steps[moved] = np.minimum(2 * p.steps[moved], 2 * p.first[moved])
             p.spent = 0  # a polish ends after MAX_EVALS evaluations without an improvement
             self.polished.add(results[j])

@@ -93,16 +93,17 @@ class NelderMeadImprover:
         simplex = np.vstack([x0, x0 + np.diag(steps)])
         simplex = np.clip(simplex, space.low[:DEPOT], space.high[:DEPOT])
 
-        walk = {"best": penalised(best), "since": 0}
+        walk_best, since = penalised(best), 0
 
         def f(x: np.ndarray) -> float:
+            nonlocal walk_best, since
             (m,) = ctx.evaluate([space.clip([*x, depot])])
             value = penalised(m)
-            if value < walk["best"] - IMPROVEMENT_MIN:
-                walk["best"], walk["since"] = value, 0
+            if value < walk_best - IMPROVEMENT_MIN:
+                walk_best, since = value, 0
             else:
-                walk["since"] += 1
-                if walk["since"] >= STALL_EVALS:
+                since += 1
+                if since >= STALL_EVALS:
                     raise _Stalled
             return value
 
