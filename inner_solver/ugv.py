@@ -34,6 +34,26 @@ class UGVTimeline:
         return max(0.0, self.energy_j - self.capacity_j)
 
 
+def ugv_energy_j(scenario: Scenario, plan: Plan) -> float:
+    """The UGV's energy for a plan, without the timeline or the road targets: the outer search
+    screens its plans with it before asking the inner solver (a plan over the UGV's capacity is
+    infeasible whatever the UAV does)."""
+    net = scenario.network
+    start = net.depot_pos(plan.depot)
+    km = sum(
+        net.distance_km(a, b) for a, b in ((start, plan.stop1), (plan.stop1, plan.stop2), (plan.stop2, start))
+    )
+    return _energy(scenario, plan, km)[2]
+
+
+def _energy(scenario: Scenario, plan: Plan, drive_km: float) -> tuple[float, float, float]:
+    """Driving seconds, parked seconds and energy (J): driving power x driving time plus parked
+    power x (both waits and one recharge time at each stop)."""
+    drive_s = drive_km * 1000 / scenario.ugv.speed_mps
+    parked_s = (plan.wait1_min + plan.wait2_min) * 60 + 2 * scenario.uav.recharge_time_s
+    return drive_s, parked_s, scenario.ugv.drive_power_w * drive_s + scenario.ugv.parked_power_w * parked_s
+
+
 def ugv_timeline(scenario: Scenario, plan: Plan, targets: list[TargetSpec]) -> UGVTimeline:
     """Start depot -> stop 1 (wait) -> stop 2 (wait) -> start depot, on the roads.
 
@@ -53,9 +73,7 @@ def ugv_timeline(scenario: Scenario, plan: Plan, targets: list[TargetSpec]) -> U
     e2 = a2 + plan.wait2_min * 60
     l2 = e2 + t_rech
     end = l2 + d3 * 1000 / v
-    drive_s = (d1 + d2 + d3) * 1000 / v
-    parked_s = (plan.wait1_min + plan.wait2_min) * 60 + 2 * t_rech
-    energy = scenario.ugv.drive_power_w * drive_s + scenario.ugv.parked_power_w * parked_s
+    drive_s, parked_s, energy = _energy(scenario, plan, d1 + d2 + d3)
     covered = tuple(
         t.id
         for t in targets

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pytest
@@ -72,6 +72,12 @@ class FakeContext:
 
 @pytest.fixture(scope="module")
 def space() -> ParamSpace:
+    """Scenario 1's bounds without the energy screen: these tests' objectives are made up."""
+    return replace(ParamSpace.of(load_scenario("scenario1")), scenario=None)
+
+
+@pytest.fixture(scope="module")
+def screened_space() -> ParamSpace:
     return ParamSpace.of(load_scenario("scenario1"))
 
 
@@ -499,3 +505,58 @@ def test_compass_repairs_a_depot_that_has_no_feasible_plan(space: ParamSpace) ->
         agent.step(ctx)
     best = ctx.population()[0]
     assert best.feasible and best.params[6] == 1.0 and best.objective_min < 100.0
+
+
+def test_constructor_sends_plans_within_the_ugvs_energy(screened_space: ParamSpace) -> None:
+    """On scenario 1 only about 8% of random depot-1 plans are within the UGV's energy; the
+    constructor draws a plan's stops and waits again until it is, its depot kept."""
+    ctx = FakeContext(screened_space, lambda x: (sum(x), False), capacity=24)
+    plans = Constructor(seed=2).proposals(ctx) + Constructor(seed=3).proposals(ctx)
+    assert all(screened_space.over_energy_mj(x) == 0.0 for x in plans)
+    assert sum(x[6] == 1.0 for x in plans) >= 3  # the depots still spread
+
+
+def test_ga_breeds_children_within_the_ugvs_energy_and_the_baseline_does_not(
+    screened_space: ParamSpace,
+) -> None:
+    """Parents on the energy's edge: unscreened, many children fall over it; screened, none."""
+    space = screened_space
+    lo, hi = space.road_bounds()
+    rng = np.random.default_rng(4)
+    pop = []
+    while len(pop) < 8:  # depot-1 plans within the energy, long waits: near its edge
+        x = space.from_road(np.array([*rng.uniform(lo[:2], hi[:2]), *rng.uniform(30, 50, 2), 1.0]))
+        if space.over_energy_mj(x) == 0.0:
+            pop.append(member(f"m{len(pop)}", x, float(len(pop))))
+    ctx = FakeContext(space, lambda x: (sum(x), True))
+    ctx.members = {m.key: m for m in pop}
+    plain = GAImprover(screen=False).children(ctx.population(), ctx, n=60)
+    screened = GAImprover().children(ctx.population(), ctx, n=60)
+    assert sum(space.over_energy_mj(x) > 0 for x in plain) >= 5
+    assert sum(space.over_energy_mj(x) > 0 for x in screened) == 0
+
+
+def test_local_searches_do_not_evaluate_plans_over_the_ugvs_energy(screened_space: ParamSpace) -> None:
+    """The NM and the compass polish a plan on the energy's edge (better with longer waits):
+    every plan they ask for is within the energy, and they still improve."""
+    from agents.search.compass import CompassImprover
+
+    space = screened_space
+    lo, hi = space.road_bounds()
+
+    def longer_waits(x: list[float]) -> tuple[float, bool]:
+        return 200.0 - x[4] - x[5], True
+
+    start = None
+    for w in range(50, 1, -1):  # the longest equal waits within the energy (13 min)
+        start = space.from_road(np.array([lo[0], (lo[1] + hi[1]) / 2, w, w, 1.0]))
+        if space.over_energy_mj(start) == 0.0:
+            break
+    assert 2 < start[4] < 50
+    for agent, steps in ((NelderMeadImprover(), 1), (CompassImprover(), 40)):
+        ctx = FakeContext(space, longer_waits)
+        ctx.members = {"s": member("s", start, longer_waits(start)[0])}
+        for _ in range(steps):
+            agent.step(ctx)
+        assert ctx.asked and all(space.over_energy_mj(x) == 0.0 for x in ctx.asked), agent.kind
+        assert ctx.population()[0].objective_min < longer_waits(start)[0], agent.kind

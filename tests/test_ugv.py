@@ -8,7 +8,7 @@ import math
 import pytest
 
 from inner_solver import canonical_plan, evaluate
-from inner_solver.ugv import ugv_timeline
+from inner_solver.ugv import ugv_energy_j, ugv_timeline
 from scenarios import load_scenario, scenario_targets
 from tests.conftest import FAST
 
@@ -76,3 +76,27 @@ def test_ugv_over_capacity_is_infeasible() -> None:
     assert not ev.feasible
     assert any("exceeds its capacity 25.010 MJ" in r for r in ev.reasons)
     assert ev.ugv_energy_over_mj == pytest.approx(ev.ugv.energy_mj - 25.01)
+
+
+def test_the_screens_energy_is_the_timelines_and_the_spaces_excess() -> None:
+    """The outer search's energy screen agrees with the evaluation's UGV energy (the same
+    plans, within and over the capacity), and the space reports the excess in MJ."""
+    from agents.search.space import ParamSpace
+
+    s = load_scenario("scenario1")
+    space = ParamSpace.of(s)
+    targets = scenario_targets(s)
+    over = within = 0
+    for params in (
+        [*s.roads.b1[9], *s.roads.b2[25], 50, 50, 2],
+        [*s.roads.b1[1], *s.roads.b2[17], 20, 20, 1],
+        [*s.roads.b1[3], *s.roads.b2[20], 2, 2, 3],
+        [*s.roads.b1[9], *s.roads.b2[25], 30, 40, 1],
+    ):
+        plan = canonical_plan(s, params)
+        energy = ugv_timeline(s, plan, targets).energy_j
+        assert ugv_energy_j(s, plan) == pytest.approx(energy)
+        assert space.over_energy_mj(params) == pytest.approx(max(0.0, energy / 1e6 - 25.01))
+        over += energy > 25.01e6
+        within += energy <= 25.01e6
+    assert over and within

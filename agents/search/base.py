@@ -52,3 +52,10 @@ def penalised(m: Member | None) -> float:
     if m.feasible:
         return m.objective_min
     return 1e4 + 1e3 * m.dropped + 1e2 * m.ugv_over_mj + m.objective_min
+
+
+def screened(over_mj: float) -> float:
+    """``penalised`` of a plan the energy screen refused without evaluating it: the least an
+    evaluation could give it (nothing dropped, a zero objective), so it is never preferred to
+    a plan as far over that was evaluated."""
+    return 1e4 + 1e2 * over_mj

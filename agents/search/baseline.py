@@ -24,7 +24,7 @@ class BaselineGA:
         self.population, self.generations = population, generations
         self.generation = 0
         self.current: list[Member] = []
-        self.operators = GAImprover()
+        self.operators = GAImprover(screen=False)  # the paper's GA: no energy screen
 
     def configure(self, config: RunConfig) -> None:
         self.population, self.generations = config.population_size, config.generations

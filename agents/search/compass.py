@@ -29,6 +29,10 @@ where the basins end at 100.3 and 91.2). With them, a polish from a d1 plan at 1
 91.26. A polish also runs while it improves, ending MAX_EVALS evaluations after its last
 improvement: a walk along the edge takes a hundred or more.
 
+A polish at a plan within the UGV's energy leaves out the neighbours over it
+(``ParamSpace.over_energy_mj``, no evaluation needed): the best plans sit on that edge, so a poll
+there has several plans the roads alone rule out.
+
 Where a polish starts: ``starts`` (the best first, then a repair of each depot without a
 feasible plan, from its least infeasible one).
 """
@@ -189,6 +193,8 @@ class CompassImprover:
         lo, hi = space.road_bounds()
         if not p.pending:
             p.pending = p.neighbours(lo, hi)
+            if space.over_energy_mj(space.from_road(p.x)) <= 0.0:  # a repair keeps them all
+                p.pending = [y for y in p.pending if space.over_energy_mj(space.from_road(y)) <= 0.0]
             if not p.pending:
                 p.steps = p.steps / 2
                 return

@@ -8,17 +8,24 @@ trickle is what finds depot 1 (measured: with the seeds counted as filled, 3 of 
 on depot 2). After a whole pool's worth of plans it samples two at a time: the destroyer's
 clearing keeps the pool short of n feasible members most of the time, and at eight a step the
 constructor took about 30% of an asynchronous run's evaluations on scenario 1, where random
-plans are almost never feasible."""
+plans are almost never feasible.
+
+Each plan is screened for the UGV's energy (``ParamSpace.over_energy_mj``, no solver needed): a
+plan over it has its stops and waits drawn again, its depot kept, up to TRIES times, and the
+least over of them is sent when none fits. On scenario 1 only 8% of random depot-1 plans are
+within the energy, and 5 of 6 of those were feasible; depot 1 holds that scenario's best basin,
+which runs that never had a feasible depot-1 plan missed."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from agents.search.base import Context
-from agents.search.space import latin_hypercube
+from agents.search.space import DEPOT, latin_hypercube
 
 BATCH = 8
 TRICKLE = 2  # plans a step once the constructor has sampled a whole initial pool
+TRIES = 200  # draws of a plan's stops and waits for one within the UGV's energy
 
 
 class Constructor:
@@ -35,7 +42,22 @@ class Constructor:
         left = ctx.capacity - self.sampled  # of the initial pool
         n = min(short, BATCH, left) if left > 0 else min(short, TRICKLE)
         self.sampled += n
-        return [ctx.space.from_unit(u) for u in latin_hypercube(self.rng, n)]
+        return [self.within_energy(ctx, u) for u in latin_hypercube(self.rng, n)]
+
+    def within_energy(self, ctx: Context, u: np.ndarray) -> list[float]:
+        """The plan of a unit point, its stops and waits drawn again while it is over the
+        UGV's energy (the depot's third of the cube kept); the least over when none fits."""
+        best, best_over = None, float("inf")
+        for _ in range(TRIES):
+            params = ctx.space.from_unit(u)
+            over = ctx.space.over_energy_mj(params)
+            if over < best_over:
+                best, best_over = params, over
+            if over <= 0.0:
+                break
+            u = u.copy()
+            u[:DEPOT] = self.rng.random(DEPOT)
+        return best
 
     def step(self, ctx: Context) -> None:
         batch = self.proposals(ctx)

@@ -1,7 +1,12 @@
 """GA improver: tournament selection, blend crossover, Gaussian mutation; the depot is an
 integer gene inherited from a parent or mutated to another depot. The two parents are two
 members, and share a depot where the pool allows: each depot has its own basin (model note),
-so blending the stops and waits of plans from two depots mostly lands between basins."""
+so blending the stops and waits of plans from two depots mostly lands between basins.
+
+A child over the UGV's energy (``ParamSpace.over_energy_mj``) is bred again, up to TRIES times,
+and the least over is sent when none fits: the best plans sit on the energy's edge, so many
+children of two of them fall over it, and each would cost an evaluation to learn what the
+roads already say. The paper's GA (the baseline) breeds without the screen."""
 
 from __future__ import annotations
 
@@ -17,30 +22,46 @@ ALPHA = 0.3  # BLX-alpha
 MUTATION_RATE = 0.2
 MUTATION_SIGMA = 0.1  # of each gene's range
 DEPOT_MUTATION = 0.1
+TRIES = 20  # breedings of a child for one within the UGV's energy
 
 
 class GAImprover:
     kind = "ga"
 
+    def __init__(self, screen: bool = True) -> None:
+        self.screen = screen
+
     def children(self, pop: list[Member], ctx: Context, n: int = BATCH) -> list[list[float]]:
+        return [self._child(pop, ctx) for _ in range(n)]
+
+    def _child(self, pop: list[Member], ctx: Context) -> list[float]:
+        """A child within the UGV's energy if one of TRIES is (with the screen on)."""
+        best, best_over = None, float("inf")
+        for _ in range(TRIES if self.screen else 1):
+            child = self._breed(pop, ctx)
+            over = ctx.space.over_energy_mj(child) if self.screen else 0.0
+            if over < best_over:
+                best, best_over = child, over
+            if over <= 0.0:
+                break
+        return best
+
+    def _breed(self, pop: list[Member], ctx: Context) -> list[float]:
         rng, space = ctx.rng, ctx.space
-        out = []
-        for _ in range(n):
-            first = self._select(pop, rng)
-            others = [m for m in pop if m.key != first.key] or pop
-            same = [m for m in others if m.params[DEPOT] == first.params[DEPOT]]
-            a = np.array(first.params)
-            b = np.array(self._select(same or others, rng).params)
-            lo, hi = np.minimum(a, b), np.maximum(a, b)
-            d = hi - lo
-            child = rng.uniform(lo - ALPHA * d, hi + ALPHA * d)
-            child[DEPOT] = a[DEPOT] if rng.random() < 0.5 else b[DEPOT]
-            mutate = rng.random(7) < MUTATION_RATE
-            child = child + mutate * rng.normal(0.0, MUTATION_SIGMA, 7) * space.span
-            if rng.random() < DEPOT_MUTATION:
-                child[DEPOT] = rng.choice([d for d in (1, 2, 3) if d != int(child[DEPOT])])
-            out.append(space.clip(space.reflect(child)))
-        return out
+        first = self._select(pop, rng)
+        others = [m for m in pop if m.key != first.key] or pop
+        same = [m for m in others if m.params[DEPOT] == first.params[DEPOT]]
+        a = np.array(first.params)
+        b = np.array(self._select(same or others, rng).params)
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        d = hi - lo
+        child = rng.uniform(lo - ALPHA * d, hi + ALPHA * d)
+        child[DEPOT] = a[DEPOT] if rng.random() < 0.5 else b[DEPOT]
+        mutate = rng.random(7) < MUTATION_RATE
+        child = child + mutate * rng.normal(0.0, MUTATION_SIGMA, 7) * space.span
+        if rng.random() < DEPOT_MUTATION:
+            child[DEPOT] = rng.choice([d for d in (1, 2, 3) if d != int(child[DEPOT])])
+        return space.clip(space.reflect(child))
 
     @staticmethod
     def _select(pop: list[Member], rng: np.random.Generator) -> Member:

@@ -4,7 +4,9 @@ not polished yet among the overall best, the best of each depot and the next few
 an unchanged best wastes the budget, and the best of another depot may sit in a better basin.
 When all of those are done it restarts from one of them with a fresh random simplex, so ties
 and plateaus do not stall it. A plan that ties with a polished start of its depot counts as
-polished (``Polished``)."""
+polished (``Polished``). A vertex over the UGV's energy (``ParamSpace.over_energy_mj``) is
+given ``screened``'s value without an evaluation: the simplex walks along the energy's edge,
+where the best plans are, and a polish spends its MAX_EVALS on plans within it."""
 
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ import contextlib
 
 import numpy as np
 
-from agents.search.base import Context, penalised
+from agents.search.base import Context, penalised, screened
 from agents.search.space import DEPOT
 from population_store.protocol import Member
 from population_store.ranking import IMPROVEMENT_MIN
@@ -22,6 +24,7 @@ MAX_EVALS = 40
 # on scenario 2 (asynchronous dev seed 101) a polish from d2's 28.07 spent its 40 evaluations
 # on plans that tie it (flat in w1 and stop 1 there) while d3's best waited for a polish.
 STALL_EVALS = 14
+CALLS = 4 * MAX_EVALS  # the simplex's function values in all, screened ones included
 SIMPLEX_SCALE = 0.1  # of each gene's range
 TOP = 4  # the next best members a polish may start from
 
@@ -93,11 +96,18 @@ class NelderMeadImprover:
         simplex = np.vstack([x0, x0 + np.diag(steps)])
         simplex = np.clip(simplex, space.low[:DEPOT], space.high[:DEPOT])
 
-        walk_best, since = penalised(best), 0
+        walk_best, since, spent = penalised(best), 0, 0
 
         def f(x: np.ndarray) -> float:
-            nonlocal walk_best, since
-            (m,) = ctx.evaluate([space.clip([*x, depot])])
+            nonlocal walk_best, since, spent
+            params = space.clip([*x, depot])
+            over = space.over_energy_mj(params)
+            if over > 0.0:
+                return screened(over)
+            if spent >= MAX_EVALS:
+                raise _Stalled
+            spent += 1
+            (m,) = ctx.evaluate([params])
             value = penalised(m)
             if value < walk_best - IMPROVEMENT_MIN:
                 walk_best, since = value, 0
@@ -113,7 +123,7 @@ class NelderMeadImprover:
                 x0,
                 method="Nelder-Mead",
                 bounds=list(zip(space.low[:DEPOT], space.high[:DEPOT], strict=True)),
-                options={"maxfev": MAX_EVALS, "initial_simplex": simplex, "xatol": 1e-3, "fatol": 0.01},
+                options={"maxfev": CALLS, "initial_simplex": simplex, "xatol": 1e-3, "fatol": 0.01},
             )
 
 

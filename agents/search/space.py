@@ -1,4 +1,5 @@
-"""The outer search space: the 7 plan parameters' bounds, from the scenario."""
+"""The outer search space: the 7 plan parameters' bounds, from the scenario, and the one part of
+feasibility known without the inner solver (the UGV's energy)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from inner_solver.plan import ParamError, canonical_plan
+from inner_solver.ugv import ugv_energy_j
 from scenarios.geometry import RoadNetwork, RoadPos
 from scenarios.model import Scenario, StopRange
 
@@ -18,6 +21,7 @@ class ParamSpace:
     high: np.ndarray  # (7,)
     network: RoadNetwork = field(repr=False)  # the road under the stops, for road coordinates
     stops: tuple[StopRange, StopRange]
+    scenario: Scenario | None = field(default=None, repr=False)  # for the energy screen
 
     @classmethod
     def of(cls, scenario: Scenario) -> ParamSpace:
@@ -30,7 +34,22 @@ class ParamSpace:
             np.array([bx, by, dx, dy, whi, whi, 3.0]),
             net,
             (scenario.stop1, scenario.stop2),
+            scenario,
         )
+
+    def over_energy_mj(self, params: list[float]) -> float:
+        """How far a plan's UGV energy exceeds the capacity (MJ; 0 when within it, or when the
+        space has no scenario, or for a plan the evaluator would reject with its own message).
+        Computed from the roads alone, in microseconds: the agents screen plans with it, since
+        such a plan is infeasible whatever the inner solver finds. On scenario 1, 8% of random
+        depot-1 plans are within the UGV's energy, and 5 of 6 of those were feasible."""
+        if self.scenario is None:
+            return 0.0
+        try:
+            plan = canonical_plan(self.scenario, params)
+        except ParamError:
+            return 0.0
+        return max(0.0, ugv_energy_j(self.scenario, plan) / 1e6 - self.scenario.ugv.capacity_mj)
 
     # -- road coordinates: (s1 km, s2 km, w1, w2, depot) -----------------------------------
     # A stop lives on a road section, a line: the x-y box around it is the paper's encoding,
