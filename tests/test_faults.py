@@ -90,7 +90,7 @@ def test_ctrl_c_then_resume_continues_the_same_run(tmp_path: Path) -> None:
         "--workers",
         "2",
         "--max-evals",
-        "40",
+        "100",  # at 40 a loaded machine reached it before the Ctrl-C (4 s of work after 6 results)
         "--rounds",
         "1000",
         "--population-size",
@@ -129,7 +129,7 @@ def test_ctrl_c_then_resume_continues_the_same_run(tmp_path: Path) -> None:
     assert again.returncode == 0, again.stdout[-1500:] + again.stderr[-1500:]
     result = json.loads((out / "result.json").read_text())
     assert result["run"] == first["run"] and result["stop_reason"].startswith("max_evals")
-    assert result["evaluations"] >= 40 and result["evaluations"] >= first["evaluations"]
+    assert result["evaluations"] >= 100 and result["evaluations"] >= first["evaluations"]
     keys = [k for (k,) in sqlite3.connect(db).execute("SELECT key FROM archive")]
     assert len(keys) == len(set(keys)) == result["evaluations"]
 
