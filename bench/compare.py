@@ -445,6 +445,9 @@ def main(argv: list[str] | None = None) -> int:
             f"population {args.population}, "
             f"GA generations {args.generations}, inner solver deterministic budget {args.inner_budget}",
             "- Optuna's samplers get the distinct evaluations the GA used on that seed",
+            "- A-Teams' agents screen their plans for the UGV's energy before asking for an evaluation "
+            "(a plan over it is infeasible whatever the UAV does, and is not sent); the GA baseline "
+            "and Optuna's samplers evaluate every plan they propose",
             "",
             *table,
             "",

@@ -42,6 +42,7 @@ class FakeContext:
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
     members: dict = field(default_factory=dict)
     asked: list = field(default_factory=list)
+    total: object = None  # optionally callable(params) -> the UGV's total time, min
 
     def population(self) -> list[Member]:
         return sort_members(list(self.members.values()))
@@ -55,6 +56,8 @@ class FakeContext:
             m = self.members.setdefault(key, member(key, c, obj, feas))
             if over:
                 m = self.members[key] = m.model_copy(update={"ugv_over_mj": over[0]})
+            if self.total is not None:
+                m = self.members[key] = m.model_copy(update={"total_time_min": self.total(c)})
             out.append(m)
         return out
 
@@ -560,3 +563,33 @@ def test_local_searches_do_not_evaluate_plans_over_the_ugvs_energy(screened_spac
             agent.step(ctx)
         assert ctx.asked and all(space.over_energy_mj(x) == 0.0 for x in ctx.asked), agent.kind
         assert ctx.population()[0].objective_min < longer_waits(start)[0], agent.kind
+
+
+def test_compass_walks_a_plateau_to_its_edge_by_the_waits(space: ParamSpace) -> None:
+    """Scenario 2's shape at its best stops: 22.7 + w2 for any w1 from 18 up (flat to a tenth of
+    a minute), the total wait plus 3.9 below that, infeasible under 19 min in all; with stop 1
+    in the first half of its section, 22.7 + w2 for every w1. From w1 = 32, w2 = 2 (24.7) no
+    step lowers the objective; walking w1 down the plateau (each tie shorter in total) reaches
+    the edge, 22.9. A step of stop 1 towards its start ties too and shortens the drive more,
+    but leads off the edge's half: the walk takes the waits' ties only."""
+    from agents.search.compass import CompassImprover
+
+    lo, hi = space.road_bounds()
+
+    def along(x: list[float]) -> float:
+        return (space.to_road(x)[0] - lo[0]) / (hi[0] - lo[0])
+
+    def dial(x: list[float]) -> tuple[float, bool]:
+        w1, w2 = space.to_road(x)[2:4]
+        if w1 >= 18 or along(x) < 0.5:
+            return 22.7 + w2 + 0.1 * (w1 % 3 == 0), True
+        return w1 + w2 + 3.9, bool(w1 + w2 >= 19)
+
+    start = space.from_road(np.array([lo[0] + 0.75 * (hi[0] - lo[0]), (lo[1] + hi[1]) / 2, 32.0, 2.0, 3.0]))
+    ctx = FakeContext(space, dial, total=lambda x: 180.0 + x[4] + x[5] + 60 * along(x))
+    ctx.members = {"s": member("s", start, dial(start)[0]).model_copy(update={"total_time_min": 259.0})}
+    agent = CompassImprover()
+    for _ in range(150):
+        agent.step(ctx)
+    best = ctx.population()[0]
+    assert best.objective_min == pytest.approx(22.9)

@@ -53,6 +53,7 @@ from population_store.ranking import FAILED_DROPPED
 # seeds 100-102: 3 of 3 reached d3's 24.7 at 32, 2 of 3 at 64; lockstep seeds 100-104 gave the
 # same evaluations to the GA's final at both).
 MAX_EVALS = 32
+MAX_POLISH_EVALS = 8 * MAX_EVALS  # in all: a plateau walk's ties (``Polish.walk``) bound no walk
 STOP_STEP = 0.1  # of the section's length, the first step of a stop
 WAIT_STEP = 4.0  # min, the first step of a wait
 MIN_STOP_STEP_KM = 0.005  # 5 m: the key rounds stops to metres
@@ -65,6 +66,8 @@ SPLIT_STEP_MIN = 4.0  # the splits of the total wait, this far apart
 # evaluations (asynchronous scenario 2, dev seed 100), long enough for the GA to find a plan
 # of the polish's depot a minute better, which made the polish give way with its batch unused.
 CHUNK = 4
+TIE_OBJ_MIN = 0.25  # min: a plan this close to the polish's objective ties it
+TIE_TOTAL_MIN = 0.5  # min: a tie this much shorter in total is a move (along a plateau)
 
 
 def _direction(delta: np.ndarray) -> np.ndarray:
@@ -73,17 +76,39 @@ def _direction(delta: np.ndarray) -> np.ndarray:
     return np.sign(np.round(delta[:GENES], 9))
 
 
+def _key(m: Member | None) -> tuple[float, float]:
+    """What a poll minimises: the penalised objective, then the UGV's total time (the store's
+    ranking breaks ties of the objective the same way)."""
+    return (penalised(m), m.total_time_min if m is not None else 1e9)
+
+
+def _pick(keys: list[tuple[float, float]], old: tuple[float, float], walking: bool) -> int | None:
+    """The plan of a chunk to move to: the lowest objective if it is lower; else, on a plateau
+    walk, the shortest total time among the plans that tie the objective (within TIE_OBJ_MIN)
+    and are TIE_TOTAL_MIN shorter in total (a walk's polls move the waits alone)."""
+    j = min(range(len(keys)), key=keys.__getitem__)
+    if keys[j][0] < old[0] - 1e-9:
+        return j
+    if not walking:
+        return None
+    ties = [i for i, k in enumerate(keys) if k[0] <= old[0] + TIE_OBJ_MIN and k[1] < old[1] - TIE_TOTAL_MIN]
+    return min(ties, key=lambda i: keys[i][1]) if ties else None
+
+
 class Polish:
     """One pattern search from a start plan."""
 
     def __init__(self, start: Member, x: np.ndarray, first: np.ndarray, least: np.ndarray) -> None:
         self.start, self.x, self.value = start, x, penalised(start)
+        self.total = start.total_time_min
         self.steps, self.first, self.least = first.copy(), first, least
-        self.spent = 0
+        self.spent = self.spent_all = 0
         self.pending: list[np.ndarray] = []  # the rest of the current poll
         self.last: np.ndarray | None = None  # the signs of the last move that improved
         self.scan_due = True  # the next poll adds the splits of a minute less of wait
         self.scanned_at: np.ndarray | None = None  # where they were last tried
+        self.walking = False  # a plateau walk: the waits alone, ties shorter in total move
+        self.walked_from: float | None = None  # the objective where the last walk began
 
     def overtaken(self, pop: list[Member]) -> bool:
         """Whether another agent has found a better feasible plan of this depot than the
@@ -94,17 +119,43 @@ class Polish:
         depot, bar = self.x[-1], self.value - OVERTAKEN_MIN
         return any(m.feasible and m.params[DEPOT] == depot and penalised(m) < bar for m in pop)
 
-    def done(self) -> bool:
-        """Between polls only: a poll under way is finished first."""
+    def stalled(self) -> bool:
+        """Between polls only (a poll under way is finished first): MAX_EVALS evaluations
+        since the last move, or every step below its least."""
         if self.pending:
             return False
         return self.spent >= MAX_EVALS or bool(np.all(self.steps < self.least - 1e-12))
+
+    def may_walk(self) -> bool:
+        """A stalled polish walks the plateau once, and again only after an improvement."""
+        return not self.walking and (self.walked_from is None or self.value < self.walked_from - 1e-9)
+
+    def done(self) -> bool:
+        return not self.pending and (self.spent_all >= MAX_POLISH_EVALS or self.stalled())
+
+    def walk(self) -> None:
+        """Walk the plateau by the waits: ties of the objective that are shorter in total move
+        (``_pick``). At scenario 2's best stops the objective is 22.7 + w2 for w1 from 20 to 48
+        and the total wait plus 3.9 below that (feasible from 19 min in all): a polish from
+        w1 = 32, w2 = 2 (24.7) that only looks for a lower objective stops on the plateau, and
+        walking w1 down it reaches w1 = 17 (22.9). The plateau is flat to a tenth of a minute,
+        not exactly (24.60 at w1 = 25, 24.71 at 21), hence TIE_OBJ_MIN. The waits alone: with
+        the stops' steps too, the ties drove stop 1 to its section's start (the shortest drive),
+        where the objective is flat in w1 all the way down (lockstep seed 101). Only once a
+        polish has stalled: walking from the start, scenario 1's d1 polishes walked w1 from 37
+        to 5 along a flat objective and lost the edge moves that lead from 92.6 to 91.2
+        (lockstep seed 100). Since a tie may raise the objective a little, a polish also ends
+        after MAX_POLISH_EVALS evaluations in all."""
+        self.walking, self.walked_from, self.spent = True, self.value, 0
+        self.steps[2:] = self.first[2:]
 
     def neighbours(self, lo: np.ndarray, hi: np.ndarray) -> list[np.ndarray]:
         """Each gene one step either way, the edge moves, minutes moved from one wait to the
         other, and when a scan is due (the first poll, and after a failed poll at a plan
         not scanned yet) the splits of a minute less of wait."""
         moves = []
+        if self.walking:
+            return self._wait_moves(lo, hi)
         for i in range(GENES):
             for sign in (-1.0, 1.0):
                 d = np.zeros_like(self.x)
@@ -127,6 +178,26 @@ class Polish:
                 d = np.zeros_like(self.x)
                 d[2], d[3] = w1 - self.x[2], (total - w1) - self.x[3]
                 moves.append(d)
+        return self._unique(moves, lo, hi)
+
+    def _wait_moves(self, lo: np.ndarray, hi: np.ndarray) -> list[np.ndarray]:
+        """A walk's poll: each wait one step either way, and minutes moved between them."""
+        moves = []
+        for i in (2, 3):
+            for sign in (-1.0, 1.0):
+                d = np.zeros_like(self.x)
+                d[i] = sign * self.steps[i]
+                moves.append(d)
+        k = min(self.steps[2], self.steps[3])
+        for sign in (-1.0, 1.0):
+            d = np.zeros_like(self.x)
+            d[2], d[3] = sign * k, -sign * k
+            moves.append(d)
+        return self._unique(moves, lo, hi)
+
+    def _unique(self, moves: list[np.ndarray], lo: np.ndarray, hi: np.ndarray) -> list[np.ndarray]:
+        """The plans of the moves, inside the bounds, waits whole, each once, none the polish's
+        own; the last move's direction first."""
         out = []
         for d in moves:
             y = np.clip(self.x + d, lo, hi)
@@ -184,6 +255,8 @@ class CompassImprover:
 
     def step(self, ctx: Context) -> None:
         pop = ctx.population()
+        if self.polish is not None and self.polish.stalled() and self.polish.may_walk():
+            self.polish.walk()
         if self.polish is None or self.polish.done() or self.polish.overtaken(pop):
             self.polish = self.begin(pop, ctx)
             if self.polish is None:
@@ -201,15 +274,18 @@ class CompassImprover:
         chunk, p.pending = p.pending[:CHUNK], p.pending[CHUNK:]
         results = ctx.evaluate([space.from_road(y) for y in chunk])
         p.spent += len(chunk)
-        values = [penalised(m) for m in results]
-        j = int(np.argmin(values))
-        if values[j] < p.value - 1e-9 and results[j] is not None:
+        p.spent_all += len(chunk)
+        keys = [_key(m) for m in results]
+        j = _pick(keys, (p.value, p.total), p.walking)
+        if j is not None and results[j] is not None:
+            if keys[j][0] < p.value - 1e-9:
+                p.walking = False  # an improvement: back to the whole poll
             delta = chunk[j][:GENES] - p.x[:GENES]
             moved = np.flatnonzero(np.abs(delta) > 1e-9)
-            p.x, p.value, p.pending = space.to_road(results[j].params), values[j], []
+            p.x, (p.value, p.total), p.pending = space.to_road(results[j].params), keys[j], []
             p.last = _direction(delta)
             p.steps[moved] = np.minimum(2 * p.steps[moved], 2 * p.first[moved])
-            p.spent = 0  # a polish ends after MAX_EVALS evaluations without an improvement
+            p.spent = 0  # a polish ends MAX_EVALS evaluations after its last move
             self.polished.add(results[j])
         elif not p.pending:  # the whole poll failed
             p.scan_due = p.scanned_at is None or not np.array_equal(p.scanned_at, p.x)
