@@ -112,6 +112,7 @@ class Launcher:
 
     def run(self, poll_s: float = 0.2) -> int:
         signal.signal(signal.SIGTERM, _interrupt)
+        signal.signal(signal.SIGINT, _interrupt)  # also when started with SIGINT ignored
         if self.log_dir:
             self.log_dir.mkdir(parents=True, exist_ok=True)
         try:

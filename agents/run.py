@@ -104,6 +104,9 @@ def run_team(
         config = SqliteStore.read_config(db) or config
     run = config.run
     signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops the team as Ctrl-C does
+    # And SIGINT, set here: a process started in the background of a script inherits SIGINT
+    # ignored, and Python then leaves it ignored (`kill -INT` did nothing to such a run).
+    signal.signal(signal.SIGINT, _interrupt)
     endpoint = listen or f"tcp/127.0.0.1:{free_port()}"
     bus = ["--connect", endpoint, "--run", run]
     team = Team(log_dir=out)

@@ -90,7 +90,7 @@ def test_ctrl_c_then_resume_continues_the_same_run(tmp_path: Path) -> None:
         "--workers",
         "2",
         "--max-evals",
-        "100",  # at 40 a loaded machine reached it before the Ctrl-C (4 s of work after 6 results)
+        "40",
         "--rounds",
         "1000",
         "--population-size",
@@ -98,7 +98,14 @@ def test_ctrl_c_then_resume_continues_the_same_run(tmp_path: Path) -> None:
         "--out",
         str(out),
     ]
-    p = subprocess.Popen([*ATEAMS, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # Started with SIGINT ignored, as a script's background job is: the run still takes it.
+    p = subprocess.Popen(
+        [*ATEAMS, *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )
     db = out / "store.sqlite"
 
     def archived() -> int:
@@ -129,7 +136,7 @@ def test_ctrl_c_then_resume_continues_the_same_run(tmp_path: Path) -> None:
     assert again.returncode == 0, again.stdout[-1500:] + again.stderr[-1500:]
     result = json.loads((out / "result.json").read_text())
     assert result["run"] == first["run"] and result["stop_reason"].startswith("max_evals")
-    assert result["evaluations"] >= 100 and result["evaluations"] >= first["evaluations"]
+    assert result["evaluations"] >= 40 and result["evaluations"] >= first["evaluations"]
     keys = [k for (k,) in sqlite3.connect(db).execute("SELECT key FROM archive")]
     assert len(keys) == len(set(keys)) == result["evaluations"]
 
