@@ -56,6 +56,6 @@ def penalised(m: Member | None) -> float:
 
 def screened(over_mj: float) -> float:
     """``penalised`` of a plan the energy screen refused without evaluating it: the least an
-    evaluation could give it (nothing dropped, a zero objective), so it is never preferred to
-    a plan as far over that was evaluated."""
+    evaluation could give it (nothing dropped, a zero objective). It ranks after every feasible
+    plan, and by how far over the energy it is among the infeasible ones."""
     return 1e4 + 1e2 * over_mj

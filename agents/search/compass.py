@@ -104,7 +104,7 @@ class Polish:
         self.steps, self.first, self.least = first.copy(), first, least
         self.spent = self.spent_all = 0
         self.pending: list[np.ndarray] = []  # the rest of the current poll
-        self.last: np.ndarray | None = None  # the signs of the last move that improved
+        self.last: np.ndarray | None = None  # the signs of the last move
         self.scan_due = True  # the next poll adds the splits of a minute less of wait
         self.scanned_at: np.ndarray | None = None  # where they were last tried
         self.walking = False  # a plateau walk: the waits alone, ties shorter in total move
@@ -152,10 +152,11 @@ class Polish:
     def neighbours(self, lo: np.ndarray, hi: np.ndarray) -> list[np.ndarray]:
         """Each gene one step either way, the edge moves, minutes moved from one wait to the
         other, and when a scan is due (the first poll, and after a failed poll at a plan
-        not scanned yet) the splits of a minute less of wait."""
-        moves = []
+        not scanned yet) the splits of a minute less of wait; on a plateau walk, the waits'
+        moves alone."""
         if self.walking:
             return self._wait_moves(lo, hi)
+        moves = []
         for i in range(GENES):
             for sign in (-1.0, 1.0):
                 d = np.zeros_like(self.x)
