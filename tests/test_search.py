@@ -593,3 +593,32 @@ def test_compass_walks_a_plateau_to_its_edge_by_the_waits(space: ParamSpace) -> 
         agent.step(ctx)
     best = ctx.population()[0]
     assert best.objective_min == pytest.approx(22.9)
+
+
+def test_compass_polishes_another_depot_before_a_slightly_better_plan_of_the_last(space: ParamSpace) -> None:
+    """After a polish of d2 ends, a new d2 best less than OVERTAKEN_MIN better (the NM walking
+    d2's corner down) waits behind d3's best; one a minute better does not."""
+    from agents.search.compass import CompassImprover
+
+    lo, hi = space.road_bounds()
+
+    def flat(x: list[float]) -> tuple[float, bool]:
+        return (28.5 if x[6] == 2.0 else 50.0), True
+
+    mid = (lo + hi) / 2
+    s2 = member("s2", space.from_road(np.array([*mid[:4], 2.0])), 28.5)
+    s3 = member("s3", space.from_road(np.array([*mid[:4], 3.0])), 50.0)
+    for better, expected_depot in ((0.5, 3.0), (1.5, 2.0)):
+        ctx = FakeContext(space, flat)
+        ctx.members = {"s2": s2, "s3": s3}
+        agent = CompassImprover()
+        agent.step(ctx)
+        assert agent.polish.start.key == "s2"
+        while not (agent.polish.done() and not agent.polish.may_walk()):  # its walk too
+            agent.step(ctx)
+        d2 = member(
+            "d2", space.from_road(np.array([*(lo[:4] + 0.3 * (hi[:4] - lo[:4])), 2.0])), 28.5 - better
+        )
+        ctx.members["d2"] = d2
+        agent.step(ctx)
+        assert agent.polish.start.params[6] == expected_depot, better

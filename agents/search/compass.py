@@ -34,7 +34,7 @@ A polish at a plan within the UGV's energy leaves out the neighbours over it
 there has several plans the roads alone rule out.
 
 Where a polish starts: ``starts`` (the best first, then a repair of each depot without a
-feasible plan, from its least infeasible one).
+feasible plan, from its least infeasible one), the depot just polished last (``begin``).
 """
 
 from __future__ import annotations
@@ -239,12 +239,21 @@ class CompassImprover:
 
     def begin(self, pop: list[Member], ctx: Context) -> Polish | None:
         """A polish from the first of the starting points (``starts``) not polished yet; None
-        when all are (the GA's turn: there is nothing new to polish). Tried and dropped: the
-        depots taking turns (scenario 1, lockstep seeds 100-104: 3 of 5 reached the best found
-        instead of 4; the repairs it gave a turn never became feasible)."""
+        when all are (the GA's turn: there is nothing new to polish). The depot just polished
+        goes last unless its plan is OVERTAKEN_MIN better than where that polish ended: on
+        scenario 2 the NM walked d2's best down to its 28.07 corner a few tenths at a time, each
+        step a new best the compass polished again, and asynchronous runs sat there for 150-200
+        evaluations before d3's best was polished (dev seeds 100-104: evaluations to the GA's
+        final 198, 125, 135, 80, 41 before, 149, 91, 141, 90, 41 with it; lockstep unchanged on
+        scenarios 1 and 3). The last stop's try, depots in turns whatever their plans, lost
+        scenario 1 runs whose repairs never became feasible (before the energy screen)."""
         if not any(m.feasible for m in pop):
             return None
-        for m in self.starts(pop):
+        starts = self.starts(pop)
+        if self.polish is not None:
+            d, bar = self.polish.x[-1], self.polish.value - OVERTAKEN_MIN
+            starts.sort(key=lambda m: m.params[DEPOT] == d and penalised(m) > bar)  # stable
+        for m in starts:
             if m not in self.polished:
                 self.polished.add(m)
                 lo, hi = ctx.space.road_bounds()
