@@ -27,7 +27,8 @@ feasible: a step of stop 2 alone is infeasible and a minute more of w2 alone is 
 coordinate search stalls on that edge (measured from d2 plans at 102.3 and d1 plans at 95-97,
 where the basins end at 100.3 and 91.2). With them, a polish from a d1 plan at 103.2 reached
 91.26. A polish also runs while it improves, ending MAX_EVALS evaluations after its last
-improvement: a walk along the edge takes a hundred or more.
+move (an improvement, or a tie on a plateau walk: ``Polish.walk``): a walk along the edge
+takes a hundred or more.
 
 A polish at a plan within the UGV's energy leaves out the neighbours over it
 (``ParamSpace.over_energy_mj``, no evaluation needed): the best plans sit on that edge, so a poll
@@ -47,7 +48,7 @@ from agents.search.space import DEPOT
 from population_store.protocol import Member
 from population_store.ranking import FAILED_DROPPED
 
-# A polish ends this many evaluations after its last improvement: at 64 a stalled polish of the
+# A polish ends this many evaluations after its last move: at 64 a stalled polish of the
 # best held the compass's share of the workers (about a quarter) for much of the 150
 # evaluations the convergence window leaves for the other depots (asynchronous scenario 2, dev
 # seeds 100-102: 3 of 3 reached d3's 24.7 at 32, 2 of 3 at 64; lockstep seeds 100-104 gave the
