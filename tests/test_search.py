@@ -614,8 +614,11 @@ def test_compass_polishes_another_depot_before_a_slightly_better_plan_of_the_las
         agent = CompassImprover()
         agent.step(ctx)
         assert agent.polish.start.key == "s2"
-        while not (agent.polish.done() and not agent.polish.may_walk()):  # its walk too
+        for _ in range(500):  # until the polish of s2 has ended, its plateau walk too
+            if agent.polish.done() and not agent.polish.may_walk():
+                break
             agent.step(ctx)
+        assert agent.polish.start.key == "s2" and agent.polish.done()
         d2 = member(
             "d2", space.from_road(np.array([*(lo[:4] + 0.3 * (hi[:4] - lo[:4])), 2.0])), 28.5 - better
         )
