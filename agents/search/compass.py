@@ -156,23 +156,14 @@ class Polish:
         not scanned yet) the splits of a minute less of wait; on a plateau walk, the waits'
         moves alone."""
         if self.walking:
-            return self._wait_moves(lo, hi)
-        moves = []
-        for i in range(GENES):
-            for sign in (-1.0, 1.0):
-                d = np.zeros_like(self.x)
-                d[i] = sign * self.steps[i]
-                moves.append(d)
+            return self._unique(self._gene_steps((2, 3)) + self._transfers(), lo, hi)
+        moves = self._gene_steps(range(GENES))
         for i in range(2):  # a stop's step with a minute more of its wait: along the edge
             for sign in (-1.0, 1.0):
                 d = np.zeros_like(self.x)
                 d[i], d[i + 2] = sign * self.steps[i], 1.0
                 moves.append(d)
-        k = min(self.steps[2], self.steps[3])
-        for sign in (-1.0, 1.0):
-            d = np.zeros_like(self.x)
-            d[2], d[3] = sign * k, -sign * k
-            moves.append(d)
+        moves += self._transfers()
         if self.scan_due:
             self.scan_due, self.scanned_at = False, self.x.copy()
             total = self.x[2] + self.x[3] - 1
@@ -182,20 +173,25 @@ class Polish:
                 moves.append(d)
         return self._unique(moves, lo, hi)
 
-    def _wait_moves(self, lo: np.ndarray, hi: np.ndarray) -> list[np.ndarray]:
-        """A walk's poll: each wait one step either way, and minutes moved between them."""
+    def _gene_steps(self, genes: range | tuple[int, ...]) -> list[np.ndarray]:
+        """Each of these genes one step either way."""
         moves = []
-        for i in (2, 3):
+        for i in genes:
             for sign in (-1.0, 1.0):
                 d = np.zeros_like(self.x)
                 d[i] = sign * self.steps[i]
                 moves.append(d)
+        return moves
+
+    def _transfers(self) -> list[np.ndarray]:
+        """Minutes moved from one wait to the other, either way."""
         k = min(self.steps[2], self.steps[3])
+        moves = []
         for sign in (-1.0, 1.0):
             d = np.zeros_like(self.x)
             d[2], d[3] = sign * k, -sign * k
             moves.append(d)
-        return self._unique(moves, lo, hi)
+        return moves
 
     def _unique(self, moves: list[np.ndarray], lo: np.ndarray, hi: np.ndarray) -> list[np.ndarray]:
         """The plans of the moves, inside the bounds, waits whole, each once, none the polish's
