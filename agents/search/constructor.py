@@ -18,6 +18,8 @@ which runs that never had a feasible depot-1 plan missed."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 
 from agents.search.base import Context
@@ -47,17 +49,15 @@ class Constructor:
     def within_energy(self, ctx: Context, u: np.ndarray) -> list[float]:
         """The plan of a unit point, its stops and waits drawn again while it is over the
         UGV's energy (the depot's third of the cube kept); the least over when none fits."""
-        best, best_over = None, float("inf")
-        for _ in range(TRIES):
-            params = ctx.space.from_unit(u)
-            over = ctx.space.over_energy_mj(params)
-            if over < best_over:
-                best, best_over = params, over
-            if over <= 0.0:
-                break
-            u = u.copy()
-            u[:DEPOT] = self.rng.random(DEPOT)
-        return best
+
+        def draws() -> Iterator[list[float]]:
+            v = u
+            for _ in range(TRIES):
+                yield ctx.space.from_unit(v)
+                v = v.copy()
+                v[:DEPOT] = self.rng.random(DEPOT)
+
+        return ctx.space.first_within_energy(draws())
 
     def step(self, ctx: Context) -> None:
         batch = self.proposals(ctx)

@@ -36,15 +36,9 @@ class GAImprover:
 
     def _child(self, pop: list[Member], ctx: Context) -> list[float]:
         """A child within the UGV's energy if one of TRIES is (with the screen on)."""
-        best, best_over = None, float("inf")
-        for _ in range(TRIES if self.screen else 1):
-            child = self._breed(pop, ctx)
-            over = ctx.space.over_energy_mj(child) if self.screen else 0.0
-            if over < best_over:
-                best, best_over = child, over
-            if over <= 0.0:
-                break
-        return best
+        if not self.screen:
+            return self._breed(pop, ctx)
+        return ctx.space.first_within_energy(self._breed(pop, ctx) for _ in range(TRIES))
 
     def _breed(self, pop: list[Member], ctx: Context) -> list[float]:
         rng, space = ctx.rng, ctx.space

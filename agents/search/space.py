@@ -3,6 +3,7 @@ feasibility known without the inner solver (the UGV's energy)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -77,6 +78,21 @@ class ParamSpace:
         x1, y1 = self.network.xy(RoadPos(self.stops[0].branch, float(r[0])))
         x2, y2 = self.network.xy(RoadPos(self.stops[1].branch, float(r[1])))
         return self.clip(np.array([x1, y1, x2, y2, r[2], r[3], r[4]]))
+
+    def first_within_energy(self, plans: Iterable[list[float]]) -> list[float]:
+        """The first of the plans within the UGV's energy, else the least over of them: the
+        constructor and the GA improver draw again until a plan fits. ``plans`` is taken
+        lazily, so a plan that fits ends the drawing."""
+        best, best_over = None, float("inf")
+        for params in plans:
+            over = self.over_energy_mj(params)
+            if over < best_over:
+                best, best_over = params, over
+            if over <= 0.0:
+                break
+        if best is None:
+            raise ValueError("first_within_energy: no plans")
+        return best
 
     @property
     def span(self) -> np.ndarray:
