@@ -12,9 +12,8 @@ import argparse
 import re
 import subprocess
 import sys
-from pathlib import Path
 
-from bench.machine import report_header, write_report
+from bench.machine import add_out_argument, report_header, write_report
 
 F, T, P = "tests/test_faults.py::", "tests/test_team.py::", "tests/test_protocol.py::"
 TESTS = {
@@ -45,7 +44,7 @@ TESTS = {
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--out", type=Path, default=Path("bench/results/faults.md"))
+    add_out_argument(ap, "faults.md")
     args = ap.parse_args(argv)
     passes = dict.fromkeys(TESTS, 0)
     failures: dict[str, list[str]] = {t: [] for t in TESTS}

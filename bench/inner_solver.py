@@ -16,9 +16,8 @@ import argparse
 import statistics
 import time
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
-from bench.machine import report_header
+from bench.machine import add_out_argument, report_header
 from bench.plans import random_plans
 from inner_solver import evaluate
 from scenarios import builtin_names, load_scenario
@@ -37,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reference-s", type=float, default=30.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--jobs", type=int, default=2, help="parallel reference solves")
-    ap.add_argument("--out", type=Path, default=Path("bench/results/inner_solver.md"))
+    add_out_argument(ap, "inner_solver.md")
     args = ap.parse_args(argv)
 
     cases = []

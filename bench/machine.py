@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import datetime as dt
 import os
 import platform
@@ -33,6 +34,21 @@ def report_header(title: str, module: str, argv: list[str] | None) -> list[str]:
         f"- machine: {describe_machine()}",
         f"- command: `{cmd}`",
     ]
+
+
+def add_out_argument(ap: argparse.ArgumentParser, name: str) -> None:
+    """``--out``: the report's markdown file (its JSON, where a script writes one, beside it), or
+    a directory to write ``name`` into. Resolved when the arguments are parsed: a directory
+    given as the file made search_quality fail after its runs, and lose them."""
+    default = Path("bench/results") / name
+
+    def path(arg: str) -> Path:
+        p = Path(arg)
+        return p / name if p.is_dir() or arg.endswith("/") else p
+
+    ap.add_argument(
+        "--out", type=path, default=default, help=f"the report, or a directory for {name} (default {default})"
+    )
 
 
 def write_report(out: Path, lines: list[str]) -> None:

@@ -25,7 +25,7 @@ from pathlib import Path
 import zenoh
 
 from agents.run import Team, free_port
-from bench.machine import report_header, write_report
+from bench.machine import add_out_argument, report_header, write_report
 from bench.plans import random_plans
 from population_store.bus import BusOptions, Keys, open_session, request, request_retry
 from population_store.protocol import ConfigRequest, RunConfig, Stats, SubmitReply, SubmitRequest, decode
@@ -171,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--trivial", type=int, default=1000, help="jobs for the per-evaluation cost")
     ap.add_argument("--submit-s", type=float, default=5.0)
     ap.add_argument("--real", type=int, default=200, help="plans for the worker scaling")
-    ap.add_argument("--out", type=Path, default=Path("bench/results/overhead.md"))
+    add_out_argument(ap, "overhead.md")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 from agents.process import BusContext, Stopped
-from bench.machine import report_header, write_report
+from bench.machine import add_out_argument, report_header, write_report
 from bench.overhead import Harness
 from bench.plans import random_plans
 from scenarios import load_scenario
@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sleep-s", type=float, default=2.0)
     ap.add_argument("--window-s", type=float, default=16.0)
     ap.add_argument("--workers", type=int, nargs="+", default=[8, 16, 32, 64])
-    ap.add_argument("--out", type=Path, default=Path("bench/results/scale.md"))
+    add_out_argument(ap, "scale.md")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)

@@ -23,7 +23,7 @@ from pathlib import Path
 from agents.lockstep import run_lockstep
 from agents.run import AGENT_KINDS, build_result, run_config
 from bench.compare import _median, final, reach, tolerance
-from bench.machine import report_header, write_report
+from bench.machine import add_out_argument, report_header, write_report
 
 METHODS = {"ateams": AGENT_KINDS, "baseline": ("baseline",)}  # the agent kinds of each method
 
@@ -108,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         help="take the baseline's runs from an earlier results JSON (they are deterministic) "
         "instead of running them again",
     )
-    ap.add_argument("--out", type=Path, default=Path("bench/results/search_quality.md"))
+    add_out_argument(ap, "search_quality.md")
     args = ap.parse_args(argv)
     team = tuple(args.team.split(","))
     kinds = {**METHODS, "ateams": team}
