@@ -1,10 +1,15 @@
-"""The benchmarks' shared command line: where a report goes."""
+"""The benchmarks' shared command line, and the landscape map (bench.landscape)."""
 
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
+import numpy as np
+import pytest
+
+from bench.landscape import Vary, grid, main
 from bench.machine import add_out_argument
 
 
@@ -21,3 +26,33 @@ def test_out_is_a_file_or_a_directory_for_the_report(tmp_path: Path) -> None:
     # the file, a directory failed the write after every run was done.
     assert _out(["--out", str(tmp_path)]) == tmp_path / "search_quality.md"
     assert _out(["--out", f"{tmp_path}/new/"]) == tmp_path / "new" / "search_quality.md"
+
+
+def test_landscape_vary_spec_and_grid() -> None:
+    v = Vary.parse("w2=2:6:2")
+    assert v == Vary("w2", (2.0, 4.0, 6.0))
+    assert Vary.parse("s2=9.0:9.02:0.01").values == (9.0, 9.01, 9.02)  # HI included despite float steps
+    for bad in ("w3=2:6:2", "w2=2:6", "w2=6:2:1", "w2=2:6:0", "s1"):
+        with pytest.raises(argparse.ArgumentTypeError, match="--vary"):
+            Vary.parse(bad)
+    base = np.array([1.0, 2.0, 10.0, 20.0, 3.0])
+    pts = grid(base, [Vary("s1", (1.5, 1.6)), Vary("w2", (5.0, 6.0, 7.0))])
+    assert [(p[0], p[3]) for p in pts] == [
+        (1.5, 5.0),
+        (1.5, 6.0),
+        (1.5, 7.0),
+        (1.6, 5.0),
+        (1.6, 6.0),
+        (1.6, 7.0),
+    ]
+    assert all(p[1] == 2.0 and p[2] == 10.0 and p[4] == 3.0 for p in pts)  # the other genes held
+
+
+def test_landscape_maps_a_real_plan(tmp_path: Path) -> None:
+    """Two waits of a scenario-3 plan, solved: the report's rows and the JSON's keys follow them."""
+    out = tmp_path / "land.md"
+    args = ["--scenario", "scenario3", "--plan", "b1@519,b2@383,w14,w31,d3", "--vary", "w2=30:31:1"]
+    assert main([*args, "--budget", "5", "--processes", "1", "--out", str(out)]) == 0
+    rows = json.loads(out.with_suffix(".json").read_text())
+    assert [r["key"].split(",")[3] for r in rows] == ["w30", "w31"]
+    assert out.read_text().count("\n| 3") == 2  # one table row per w2 value
