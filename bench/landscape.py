@@ -9,8 +9,9 @@ distance along its branch (km), a wait in whole minutes.
         --vary s2=9.00:9.14:0.01 --vary w2=14:18:1 --out /tmp/landscape.md
 
 A cell is the objective of a feasible plan (min), ``Dn`` when n targets were dropped, ``E``
-when the plan is over the UGV's energy (screened from the roads, not solved). The JSON beside
-the report holds every point's evaluation summary.
+when the plan is over the UGV's energy (screened from the roads, not solved). Beside the report:
+the JSON of every point's evaluation summary and a picture (a heat map of two genes, a line of
+one; infeasible plans grey, or crosses on the line).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import json
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,7 +32,16 @@ from inner_solver.plan import ParamError, params_of_key
 from scenarios import load_scenario
 from scenarios.model import SolverSettings
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
 GENES = ("s1", "s2", "w1", "w2")  # road coordinates 0-3 (ParamSpace.to_road)
+LABELS = {
+    "s1": "stop 1, km along its branch",
+    "s2": "stop 2, km along its branch",
+    "w1": "wait 1, min",
+    "w2": "wait 2, min",
+}
 
 
 @dataclass(frozen=True)
@@ -102,6 +113,36 @@ def table(points: list[np.ndarray], results: list[dict], varies: list[Vary]) -> 
     return lines
 
 
+def figure(results: list[dict], varies: list[Vary], title: str) -> Figure:
+    """The grid as a picture: feasible objectives coloured (or a line), infeasible plans grey."""
+    from agents.cli.plots import plt  # the Agg backend, set there
+
+    values = np.array([r["objective_min"] if r.get("feasible") else np.nan for r in results])
+    fig, ax = plt.subplots(figsize=(8, 5))
+    first = np.array(varies[0].values)
+    if len(varies) == 1:
+        ax.plot(first, values, "o-", ms=3, color="tab:blue", label="feasible")
+        bad = np.isnan(values)
+        floor = np.nanmin(values) if np.any(~bad) else 0.0
+        ax.plot(first[bad], np.full(bad.sum(), floor), "x", color="grey", label="infeasible or over energy")
+        ax.set_xlabel(LABELS[varies[0].gene])
+        ax.set_ylabel("objective (min)")
+        ax.legend()
+    else:
+        second = np.array(varies[1].values)
+        grid_values = values.reshape(len(first), len(second))
+        ax.set_facecolor("lightgrey")  # NaN cells: infeasible or over the energy
+        mesh = ax.pcolormesh(
+            second, first, np.ma.masked_invalid(grid_values), shading="nearest", cmap="viridis_r"
+        )
+        fig.colorbar(mesh, ax=ax, label="objective (min); grey: infeasible or over energy")
+        ax.set_xlabel(LABELS[varies[1].gene])
+        ax.set_ylabel(LABELS[varies[0].gene])
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenario", default="scenario2", help="a built-in name or a .toml/.json file")
@@ -144,6 +185,9 @@ def main(argv: list[str] | None = None) -> int:
     write_report(args.out, lines)
     rows = [{"road": [float(v) for v in p], **r} for p, r in zip(points, results, strict=True)]
     args.out.with_suffix(".json").write_text(json.dumps(rows) + "\n")
+    fig = figure(results, args.vary, f"{args.scenario}: the objective around {args.plan}")
+    fig.savefig(args.out.with_suffix(".png"), dpi=120)
+    print(f"wrote {args.out}, {args.out.with_suffix('.json')} and {args.out.with_suffix('.png')}")
     return 0
 
 

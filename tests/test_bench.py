@@ -56,3 +56,4 @@ def test_landscape_maps_a_real_plan(tmp_path: Path) -> None:
     rows = json.loads(out.with_suffix(".json").read_text())
     assert [r["key"].split(",")[3] for r in rows] == ["w30", "w31"]
     assert out.read_text().count("\n| 3") == 2  # one table row per w2 value
+    assert out.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
