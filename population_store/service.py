@@ -51,6 +51,7 @@ from scenarios.model import Scenario
 
 log = logging.getLogger("ateams.store")
 RATE_WINDOW_S = 5.0
+LIVELINESS_TIMEOUT_S = 0.5  # a liveliness query on loopback answers in milliseconds
 
 
 class StoreService:
@@ -238,9 +239,18 @@ class StoreService:
         self.session.put(self.keys.stats, encode(stats))
         return stats
 
+    def others_alive(self) -> bool:
+        """Whether a process of the run other than the store (an agent or a worker) still holds
+        its liveliness token: each drops it when it has heard the stop and exited."""
+        mine = f"{self.keys.root}/alive/store/"
+        replies = self.session.liveliness().get(self.keys.alive_all, timeout=LIVELINESS_TIMEOUT_S)
+        return any(r.ok is not None and not str(r.ok.key_expr).startswith(mine) for r in replies)
+
 
 def run_store(opts: BusOptions, run: str, db: Path, config: RunConfig | None, linger_s: float = 3.0) -> int:
-    """Serve until the run stops (then linger a little so every process hears it)."""
+    """Serve until the run stops, then linger so every process hears it: until no agent or
+    worker is left on the run, linger_s at most. The whole linger cost every run 3 s at its end
+    (a 4-evaluation run took 5.1 s, 3 of them after its last process had gone)."""
     store = SqliteStore.create_or_open(db, config)
     if store.config.run != run:
         log.error("%s holds run %r, not %r", db, store.config.run, run)
@@ -254,7 +264,8 @@ def run_store(opts: BusOptions, run: str, db: Path, config: RunConfig | None, li
             stats = svc.tick()
             if stats.stopped:
                 stopped_at = stopped_at or time.monotonic()
-                if time.monotonic() - stopped_at >= linger_s:
+                waited = time.monotonic() - stopped_at
+                if waited >= linger_s or (waited > 0 and not svc.others_alive()):
                     break
             time.sleep(0.25)
     store.close()

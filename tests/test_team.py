@@ -5,18 +5,21 @@ from __future__ import annotations
 import json
 import sqlite3
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
 import zenoh
 
-from population_store.bus import BusOptions, Keys, open_session, request
+from population_store.bus import BusOptions, Keys, open_session, request, request_retry
 from population_store.protocol import (
     Member,
     PopulationRequest,
     PopulationSnapshot,
     PopulationUpdate,
     Stats,
+    StopReply,
+    StopRequest,
     decode,
 )
 from population_store.ranking import member_rank
@@ -200,3 +203,39 @@ def test_store_rejects_bad_messages_and_keeps_serving(tmp_path: Path) -> None:
 
 def _answers(s: zenoh.Session, key: str, payload: bytes) -> bool:
     return any(r.ok is not None for r in s.get(key, payload=payload, timeout=2.0))
+
+
+def test_the_store_lingers_at_the_end_until_the_runs_processes_have_gone(tmp_path: Path) -> None:
+    """At a run's end the store stays while a process of the run is online, so it hears the
+    stop, and leaves as soon as the last one has gone, not after its whole linger (a run paid
+    3 s at its end for it)."""
+    endpoint, run = f"tcp/127.0.0.1:{free_port()}", "itest-linger"
+    keys = Keys(run)
+    log = (tmp_path / "procs.log").open("wb")
+    router = subprocess.Popen([*ATEAMS, "router", "--listen", endpoint], stdout=log, stderr=subprocess.STDOUT)
+    store_args = ["store", "--db", str(tmp_path / "s.sqlite"), "--run", run, "--connect", endpoint]
+    store = subprocess.Popen([*ATEAMS, *store_args, "--linger-s", "60"], stdout=log, stderr=subprocess.STDOUT)
+    try:
+        with open_session(BusOptions(connect=(endpoint,)), deadline_s=30) as s:
+            token = s.liveliness().declare_token(keys.alive("ga", "itest"))  # an agent, online
+            stats: list[Stats] = []
+            _sub = s.declare_subscriber(
+                keys.stats, lambda smp: stats.append(decode(smp.payload.to_bytes(), Stats))
+            )
+            wait_for(lambda: stats, 30, "the store's stats")
+            request_retry(
+                s, keys.stop, StopRequest(run=run, agent="itest", reason="test over"), StopReply, 30
+            )
+            wait_for(lambda: stats[-1].stopped, 10, "the stop in the stats")
+            watched_until = time.monotonic() + 1.5  # an observation window, not a synchronisation
+            while time.monotonic() < watched_until:
+                assert store.poll() is None, "the store left while an agent of the run was online"
+                time.sleep(0.1)
+            token.undeclare()
+            assert store.wait(20) == 0  # far inside the 60 s linger
+    finally:
+        for p in (store, router):
+            if p.poll() is None:
+                p.terminate()
+                p.wait(10)
+        log.close()

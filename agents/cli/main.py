@@ -208,6 +208,14 @@ def store_cmd(
     seed: int = 0,
     time_limit: TimeLimitOpt = None,
     budget: BudgetOpt = None,
+    linger_s: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            help="at the run's end, wait at most this long for its agents, workers and watchers "
+            "to hear the stop and go",
+        ),
+    ] = 3.0,
 ) -> None:
     """Serve the population store of a run (creates it on a new database, resumes an old one).
 
@@ -227,7 +235,7 @@ def store_cmd(
         max_minutes=max_minutes,
         seed=seed,
     )
-    raise typer.Exit(run_store(_bus(connect, listen, config), run, db, cfg))
+    raise typer.Exit(run_store(_bus(connect, listen, config), run, db, cfg, linger_s=linger_s))
 
 
 @app.command("worker")

@@ -6,8 +6,10 @@ population updates, stats and liveliness as they come.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
+import uuid
 
 import zenoh
 from rich.console import Group
@@ -29,6 +31,7 @@ from population_store.protocol import (
 from population_store.ranking import sort_members
 
 ROLES = ("store", "worker", *AGENT_KINDS)
+FINAL_SNAPSHOT_S = 2.0  # s: the last snapshot's deadline once the run has stopped
 
 
 class Watcher:
@@ -49,6 +52,9 @@ class Watcher:
             session.declare_subscriber(self.keys.stats, self._on_stats),
             session.declare_subscriber(self.keys.population, self._on_update),
         ]
+        # Online as a watcher: at the run's end the store lingers until every process of the
+        # run, this one included, has gone, so the last snapshot below finds it still serving.
+        self._token = session.liveliness().declare_token(self.keys.alive("watch", uuid.uuid4().hex[:8]))
         self.snapshot()
 
     def snapshot(self, deadline_s: float = 30.0) -> None:
@@ -189,6 +195,9 @@ def watch(session: zenoh.Session, run: str, once: bool, refresh_s: float = 1.0) 
                 last_snapshot = time.monotonic()
             live.update(w.render(w.online()))
             if w.stopped_reason:
-                w.snapshot()
+                # The final population; the view so far if the store has gone (it lingers at
+                # most 3 s for the run's processes to hear the stop).
+                with contextlib.suppress(TimeoutError):
+                    w.snapshot(deadline_s=FINAL_SNAPSHOT_S)
                 live.update(w.render(w.online()))
                 return 0
