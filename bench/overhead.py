@@ -6,7 +6,8 @@
 2. Store submissions per second: one client submits one new candidate per request,
    back to back (and two clients at once).
 3. Real evaluator in its deterministic mode: the throughput of 2 workers against 1,
-   on the same 30 random plans.
+   on the same random plans; and beside it, the same plans in a plain process pool (no
+   bus, no store, no router): what two processes of the solver get on this machine at all.
 
     python -m bench.overhead            # writes bench/results/overhead.md
 """
@@ -20,6 +21,7 @@ import statistics
 import tempfile
 import threading
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import zenoh
@@ -166,6 +168,27 @@ def worker_scaling(root: Path, n: int) -> dict:
     return {"n": n, "one": out[1], "two": out[2], "ratio": out[2] / out[1]}
 
 
+def _timed_evaluation(params: list[float]) -> float:
+    from inner_solver import evaluate
+
+    evaluate(load_scenario("scenario1"), params)
+    return time.monotonic()
+
+
+def pool_scaling(n: int) -> dict:
+    """The worker scaling's plans in a process pool of 1 and of 2, the middle 80% of
+    completions: the machine's own ceiling for the ratio of 2 workers to 1."""
+    plans = random_plans(load_scenario("scenario1"), n, seed=13)
+    out = {}
+    for procs in (1, 2):
+        with ProcessPoolExecutor(procs) as pool:
+            list(pool.map(_timed_evaluation, plans[:procs]))  # the processes started and warm
+            t = sorted(pool.map(_timed_evaluation, plans))
+        a, b = int(0.1 * len(t)), int(0.9 * len(t))
+        out[procs] = (b - a) / (t[b] - t[a])
+    return {"n": n, "one": out[1], "two": out[2], "ratio": out[2] / out[1]}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--trivial", type=int, default=1000, help="jobs for the per-evaluation cost")
@@ -182,6 +205,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"submissions: {s['per_s']:.0f}/s with {s['clients']} client(s)", flush=True)
         scale = worker_scaling(root, args.real)
         print(f"real evaluator: 1 worker {scale['one']:.2f}/s, 2 workers {scale['two']:.2f}/s", flush=True)
+        pool = pool_scaling(args.real)
+        print(f"process pool: 1 process {pool['one']:.2f}/s, 2 processes {pool['two']:.2f}/s", flush=True)
     lines = [
         *report_header("Bus and store overhead", "bench.overhead", argv),
         "- every process real, on loopback: a Python zenoh router, the SQLite store (WAL, a commit "
@@ -201,6 +226,11 @@ def main(argv: list[str] | None = None) -> int:
     lines.append(
         f"| real evaluator (deterministic mode), {scale['n']} scenario-1 plans: 2 workers against 1 "
         f"| {scale['ratio']:.2f}x ({scale['two']:.2f}/s against {scale['one']:.2f}/s) | >= 1.8x |"
+    )
+    lines.append(
+        f"| the same {pool['n']} plans in a plain process pool (no bus, store or router): 2 processes "
+        f"against 1, this machine's ceiling for the line above "
+        f"| {pool['ratio']:.2f}x ({pool['two']:.2f}/s against {pool['one']:.2f}/s) | - |"
     )
     write_report(args.out, lines)
     return 0
