@@ -114,9 +114,18 @@ def run_team(
     print(f"run {run}: endpoint {endpoint}  (join with: --connect {endpoint} --run {run})", flush=True)
     interrupted = False
     try:
-        team.start("router", ["router", "--listen", endpoint])
+        router = team.start("router", ["router", "--listen", endpoint])
+
+        def router_gone() -> str | None:
+            code = router.poll()
+            if code is None:
+                return None
+            return (
+                f"the router exited (code {code}) before it listened on {endpoint}: see {out / 'router.log'}"
+            )
+
         opts = BusOptions(connect=(endpoint,))
-        with open_session(opts, deadline_s=20) as session:
+        with open_session(opts, deadline_s=20, gone=router_gone) as session:
             stats_box: dict[str, Stats] = {}
             done = threading.Event()
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TypeVar
@@ -48,14 +49,22 @@ class BusOptions:
         return conf
 
 
-def open_session(opts: BusOptions, deadline_s: float = 10.0) -> zenoh.Session:
-    """Open a session, retrying until the router answers or the deadline passes."""
+def open_session(
+    opts: BusOptions, deadline_s: float = 10.0, gone: Callable[[], str | None] | None = None
+) -> zenoh.Session:
+    """Open a session, retrying until the router answers or the deadline passes; ``gone``, if
+    given, says why there is no point in waiting (the router it started has exited)."""
     end = time.monotonic() + deadline_s
     while True:
         try:
             return zenoh.open(opts.config())
         except zenoh.ZError as exc:
+            why = gone() if gone is not None else None
+            if why:
+                raise ConnectionError(why) from None
             if time.monotonic() >= end:
+                if opts.mode == "router":
+                    raise ConnectionError(str(exc)) from None
                 raise ConnectionError(f"cannot reach a zenoh router at {list(opts.connect)}: {exc}") from None
             time.sleep(0.2)
 

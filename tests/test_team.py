@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import socket
 import sqlite3
 import subprocess
 import time
@@ -239,3 +240,34 @@ def test_the_store_lingers_at_the_end_until_the_runs_processes_have_gone(tmp_pat
                 p.terminate()
                 p.wait(10)
         log.close()
+
+
+def test_a_session_gives_up_at_once_when_its_router_has_exited() -> None:
+    """open_session stops retrying as soon as ``gone`` names a reason (``ateams run``: the router
+    it started has exited), instead of waiting out its deadline, and that reason is the error: a
+    router that died at start-up left the run waiting 20 s for 'cannot reach a zenoh router'."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
+    t0 = time.monotonic()
+    with pytest.raises(ConnectionError, match=r"the router exited \(code 1\)"):
+        open_session(
+            BusOptions(connect=(endpoint,)), deadline_s=60, gone=lambda: "the router exited (code 1)"
+        )
+    assert time.monotonic() - t0 < 10, "it waited for the deadline"
+
+
+def test_a_router_that_cannot_listen_says_so_and_exits(tmp_path: Path) -> None:
+    with socket.socket() as held:  # the endpoint is taken
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        port = held.getsockname()[1]
+        p = subprocess.run(
+            [*ATEAMS, "router", "--listen", f"tcp/127.0.0.1:{port}"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    assert p.returncode == 1
+    assert (
+        f"router cannot listen on tcp/127.0.0.1:{port}" in p.stderr and "Address already in use" in p.stderr
+    )
+    assert "Traceback" not in p.stderr

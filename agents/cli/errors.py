@@ -34,5 +34,7 @@ def one_line_errors(fn: Callable[P, R]) -> Callable[P, R]:
             raise fail(str(exc)) from None
         except ValidationError as exc:
             raise fail(describe_validation_error(exc)) from None
+        except ConnectionError as exc:  # no router to reach, or the one started has exited
+            raise fail(str(exc)) from None
 
     return wrapper
