@@ -47,9 +47,20 @@ class Stopped(Exception):
     """The run has stopped."""
 
 
-def exit_on_sigterm() -> None:
-    """SIGTERM unwinds like Ctrl-C, so ``with`` blocks close their zenoh sessions."""
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+TERM_GRACE_S = 10  # s: the unwinding a SIGTERM starts may take this long, then SIGALRM ends it
+
+
+def exit_on_sigterm(grace_s: int = TERM_GRACE_S) -> None:
+    """SIGTERM unwinds like Ctrl-C, so ``with`` blocks close their zenoh sessions; and arms an
+    alarm, whose default action ends the process, in case the unwinding hangs (a session that
+    does not close): a child's SIGTERM from a dead parent (``die_with_parent``) has no SIGKILL
+    behind it, so a hung child would be left running."""
+
+    def on_sigterm(*_: object) -> None:
+        signal.alarm(grace_s)
+        sys.exit(0)
+
+    signal.signal(signal.SIGTERM, on_sigterm)
 
 
 class BusContext:

@@ -240,16 +240,16 @@ class StoreService:
         return stats
 
     def others_alive(self) -> bool:
-        """Whether a process of the run other than the store (an agent or a worker) still holds
-        its liveliness token: each drops it when it has heard the stop and exited."""
+        """Whether a process of the run other than the store (an agent, a worker, a watcher)
+        still holds its liveliness token: each drops it when it has heard the stop and exited."""
         mine = f"{self.keys.root}/alive/store/"
         replies = self.session.liveliness().get(self.keys.alive_all, timeout=LIVELINESS_TIMEOUT_S)
         return any(r.ok is not None and not str(r.ok.key_expr).startswith(mine) for r in replies)
 
 
 def run_store(opts: BusOptions, run: str, db: Path, config: RunConfig | None, linger_s: float = 3.0) -> int:
-    """Serve until the run stops, then linger so every process hears it: until no agent or
-    worker is left on the run, linger_s at most. The whole linger cost every run 3 s at its end
+    """Serve until the run stops, then linger so every process hears it: until no agent,
+    worker or watcher is left on the run, linger_s at most. The whole linger cost every run 3 s at its end
     (a 4-evaluation run took 5.1 s, 3 of them after its last process had gone)."""
     store = SqliteStore.create_or_open(db, config)
     if store.config.run != run:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -246,3 +247,29 @@ def test_an_evaluation_that_raises_is_recorded_infeasible_and_the_worker_lives(c
     assert all(json.loads(e)["reasons"][0].startswith("evaluation failed: RuntimeError") for (e,) in rows)
     assert all(json.loads(m)["dropped"] == 10**6 for (m,) in cluster.db_rows("SELECT member FROM archive"))
     assert cluster.procs["a"].poll() is None
+
+
+def test_a_process_whose_unwinding_hangs_after_sigterm_is_ended_by_its_alarm() -> None:
+    """``exit_on_sigterm`` bounds the unwinding a SIGTERM starts: a process stuck in it (here a
+    ``finally`` that never returns, as a zenoh close could) ends by SIGALRM after its grace. A
+    dead parent's SIGTERM (PR_SET_PDEATHSIG) has no SIGKILL behind it."""
+    code = (
+        "import threading, time\n"
+        "from agents.process import exit_on_sigterm\n"
+        "exit_on_sigterm(grace_s=1)\n"
+        "print('ready', flush=True)\n"
+        "try:\n"
+        "    threading.Event().wait()\n"
+        "finally:\n"
+        "    while True:\n"
+        "        time.sleep(0.05)\n"
+    )
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout is not None and p.stdout.readline().strip() == "ready"
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(20) == -signal.SIGALRM
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
