@@ -9,7 +9,8 @@ distance along its branch (km), a wait in whole minutes.
         --vary s2=9.00:9.14:0.01 --vary w2=14:18:1 --out /tmp/landscape.md
 
 A cell is the objective of a feasible plan (min), ``Dn`` when n targets were dropped, ``E``
-when the plan is over the UGV's energy (screened from the roads, not solved). Beside the report:
+when the plan is over the UGV's energy (screened from the roads, not solved), ``X`` when it is
+infeasible otherwise (a route check failed). Beside the report:
 the JSON of every point's evaluation summary and a picture (a heat map of two genes, a line of
 one; infeasible plans grey, or crosses on the line).
 """
@@ -30,6 +31,7 @@ from bench.machine import add_out_argument, report_header, write_report
 from inner_solver import evaluate
 from inner_solver.plan import ParamError, params_of_key
 from scenarios import load_scenario
+from scenarios.loader import ScenarioError
 from scenarios.model import SolverSettings
 
 if TYPE_CHECKING:
@@ -96,12 +98,16 @@ def _evaluate(job: tuple[str, list[float], dict]) -> dict:
 
 
 def cell(r: dict) -> str:
+    """The objective; Dn with n targets dropped; E over the UGV's energy; X infeasible otherwise
+    (a route check failed)."""
     if r.get("over_energy_mj", 0) > 0:
         return "E"
-    return f"{r['objective_min']:.2f}" if r["feasible"] else f"D{r['dropped']}"
+    if r["feasible"]:
+        return f"{r['objective_min']:.2f}"
+    return f"D{r['dropped']}" if r["dropped"] else "X"
 
 
-def table(points: list[np.ndarray], results: list[dict], varies: list[Vary]) -> list[str]:
+def table(results: list[dict], varies: list[Vary]) -> list[str]:
     """One row per value of the first gene; one column per value of the second, if any."""
     first = varies[0]
     cols = varies[1].values if len(varies) > 1 else (None,)
@@ -154,14 +160,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--processes", type=int, default=2)
     add_out_argument(ap, "landscape.md")
     args = ap.parse_args(argv)
-    if len(args.vary) > 2:
-        ap.error("--vary: one or two genes")
-    scenario = load_scenario(args.scenario)
+    if len(args.vary) > 2 or len({v.gene for v in args.vary}) < len(args.vary):
+        ap.error("--vary: one or two different genes")
     try:
+        scenario = load_scenario(args.scenario)
         base = params_of_key(scenario, args.plan)
-    except ParamError as exc:
+    except (ScenarioError, ParamError) as exc:
         ap.error(str(exc))
     space = ParamSpace.of(scenario)
+    lo, hi = space.road_bounds()
+    for v in args.vary:  # past a bound, from_road would clip: one plan many times over
+        i = GENES.index(v.gene)
+        if v.values[0] < lo[i] - 1e-9 or v.values[-1] > hi[i] + 1e-9:
+            ap.error(
+                f"--vary {v.gene}: {v.values[0]:g}-{v.values[-1]:g} leaves its range {lo[i]:.3f}-{hi[i]:.3f}"
+            )
     points = grid(space.to_road(base), args.vary)
     plans = [space.from_road(p) for p in points]
     over = [space.over_energy_mj(p) for p in plans]
@@ -178,9 +191,9 @@ def main(argv: list[str] | None = None) -> int:
     lines += [
         f"- inner solver deterministic budget {args.budget}; stops in km along their branch, waits in min; "
         "a cell is the objective (min) of a feasible plan, Dn with n targets dropped, "
-        "E over the UGV's energy (not solved)",
+        "E over the UGV's energy (not solved), X infeasible otherwise",
         "",
-        *table(points, results, args.vary),
+        *table(results, args.vary),
     ]
     write_report(args.out, lines)
     rows = [{"road": [float(v) for v in p], **r} for p, r in zip(points, results, strict=True)]

@@ -57,3 +57,14 @@ def test_landscape_maps_a_real_plan(tmp_path: Path) -> None:
     assert [r["key"].split(",")[3] for r in rows] == ["w30", "w31"]
     assert out.read_text().count("\n| 3") == 2  # one table row per w2 value
     assert out.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_landscape_refuses_a_range_past_a_genes_bounds(capsys: pytest.CaptureFixture[str]) -> None:
+    """Past a bound every value would clip to the same plan: said before anything is solved."""
+    args = ["--scenario", "scenario3", "--plan", "b1@519,b2@383,w14,w31,d3"]
+    with pytest.raises(SystemExit) as exc:
+        main([*args, "--vary", "w2=40:60:5"])
+    assert exc.value.code == 2 and "--vary w2: 40-60 leaves its range 2.000-50.000" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*args, "--vary", "w2=2:6:2", "--vary", "w2=8:9:1"])
+    assert "two different genes" in capsys.readouterr().err
