@@ -84,10 +84,9 @@ def grid(base: np.ndarray, varies: list[Vary]) -> list[np.ndarray]:
     return points
 
 
-def _evaluate(job: tuple[str, list[float], dict]) -> dict:
-    name, params, solver = job
-    scenario = load_scenario(name)
-    ev = evaluate(scenario, params, SolverSettings.model_validate({**scenario.solver.model_dump(), **solver}))
+def _evaluate(job: tuple[str, list[float], SolverSettings]) -> dict:
+    name, params, settings = job
+    ev = evaluate(load_scenario(name), params, settings)
     return {
         "key": ev.key,
         "feasible": ev.feasible,
@@ -121,7 +120,7 @@ def table(results: list[dict], varies: list[Vary]) -> list[str]:
 
 def figure(results: list[dict], varies: list[Vary], title: str) -> Figure:
     """The grid as a picture: feasible objectives coloured (or a line), infeasible plans grey."""
-    from agents.cli.plots import plt  # the Agg backend, set there
+    from agents.cli.plots import plt  # the Agg backend, set there (imported when drawing only)
 
     values = np.array([r["objective_min"] if r.get("feasible") else np.nan for r in results])
     fig, ax = plt.subplots(figsize=(8, 5))
@@ -178,11 +177,13 @@ def main(argv: list[str] | None = None) -> int:
     points = grid(space.to_road(base), args.vary)
     plans = [space.from_road(p) for p in points]
     over = [space.over_energy_mj(p) for p in plans]
-    solver = {"mode": "deterministic", "budget": args.budget}
+    settings = SolverSettings.model_validate(
+        {**scenario.solver.model_dump(), "mode": "deterministic", "budget": args.budget}
+    )
     todo = [i for i, o in enumerate(over) if o <= 0]
     results: list[dict] = [{"over_energy_mj": o, "feasible": False} for o in over]
     with ProcessPoolExecutor(args.processes) as pool:
-        jobs = [(args.scenario, plans[i], solver) for i in todo]
+        jobs = [(args.scenario, plans[i], settings) for i in todo]
         for n, (i, r) in enumerate(zip(todo, pool.map(_evaluate, jobs), strict=True), 1):
             results[i] = r
             print(f"  {n}/{len(todo)} evaluated", end="\r", file=sys.stderr, flush=True)
@@ -198,8 +199,10 @@ def main(argv: list[str] | None = None) -> int:
     write_report(args.out, lines)
     rows = [{"road": [float(v) for v in p], **r} for p, r in zip(points, results, strict=True)]
     args.out.with_suffix(".json").write_text(json.dumps(rows) + "\n")
+    from agents.cli.plots import save
+
     fig = figure(results, args.vary, f"{args.scenario}: the objective around {args.plan}")
-    fig.savefig(args.out.with_suffix(".png"), dpi=120)
+    save(fig, args.out.with_suffix(".png"))
     print(f"wrote {args.out}, {args.out.with_suffix('.json')} and {args.out.with_suffix('.png')}")
     return 0
 

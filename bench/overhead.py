@@ -149,6 +149,12 @@ def submissions_per_second(root: Path, seconds: float, clients: int) -> dict:
     return {"clients": clients, "per_s": sum(counts) / elapsed, "median_ms": 1000 * statistics.median(lat)}
 
 
+def _middle_rate(times: list[float]) -> float:
+    """Completions per second over the middle 80% of sorted completion times."""
+    a, b = int(0.1 * len(times)), int(0.9 * len(times))
+    return (b - a) / (times[b] - times[a])
+
+
 def worker_scaling(root: Path, n: int) -> dict:
     """Throughput over the middle 80% of completions, so start-up and the tail do not count."""
     out = {}
@@ -163,8 +169,7 @@ def worker_scaling(root: Path, n: int) -> dict:
             t = h.completion_times()
         finally:
             h.close()
-        a, b = int(0.1 * len(t)), int(0.9 * len(t))
-        out[workers] = (b - a) / (t[b] - t[a])
+        out[workers] = _middle_rate(t)
     return {"n": n, "one": out[1], "two": out[2], "ratio": out[2] / out[1]}
 
 
@@ -183,9 +188,7 @@ def pool_scaling(n: int) -> dict:
     for procs in (1, 2):
         with ProcessPoolExecutor(procs) as pool:
             list(pool.map(_timed_evaluation, plans[:procs]))  # the processes started and warm
-            t = sorted(pool.map(_timed_evaluation, plans))
-        a, b = int(0.1 * len(t)), int(0.9 * len(t))
-        out[procs] = (b - a) / (t[b] - t[a])
+            out[procs] = _middle_rate(sorted(pool.map(_timed_evaluation, plans)))
     return {"n": n, "one": out[1], "two": out[2], "ratio": out[2] / out[1]}
 
 
