@@ -177,6 +177,9 @@ def bars(
     store's clock, which starts when the run is created (start-up counts, for both): A-Teams'
     time to reach against the GA's time of its last evaluation (its teardown does not count)."""
     lines = [f"## {title}", ""]
+    present = [m for m in METHODS if any(k[1] == m for k in results)]
+    judge1 = {"ateams", "baseline"} <= set(present)  # bar 1 needs the GA; bar 2 both samplers
+    judge2 = {"ateams", "cmaes", "tpe"} <= set(present)
     ok1 = ok2 = ok3 = True
     judged = 0
     rows = [
@@ -186,45 +189,54 @@ def bars(
         "|---|---|---|---|---|---|",
     ]
     for sc in scenarios:
-        have = [s for s in seeds if all((sc, m, s) in results for m in METHODS)]
-        if not have:
+        have = [s for s in seeds if all((sc, m, s) in results for m in present)]
+        if "ateams" not in present or not have:
             continue
-        best_any = min(final(results[(sc, m, s)]) for m in METHODS for s in have)
+        best_any = min(final(results[(sc, m, s)]) for m in present for s in have)
         target = best_any + tolerance(best_any)
-        ratios, ga_finals, at_finals = [], [], []
-        for s in have:
-            ga, at = results[(sc, "baseline", s)], results[(sc, "ateams", s)]
-            g = final(ga)
-            t, _ = reach(at, g + tolerance(g)) if math.isfinite(g) else (None, None)
-            ratios.append(t / ga["last_evaluation_s"] if t is not None else math.inf)
-            ga_finals.append(g)
-            at_finals.append(final(at))
         judged += 1
-        r_med = _median(ratios)
-        g_med, a_med = _median(ga_finals), _median(at_finals)
-        ok1 &= r_med <= 0.5 and a_med <= g_med + tolerance(g_med)
-        to_reach = {}
-        for m in ("ateams", "cmaes", "tpe"):
-            ev = [reach(results[(sc, m, s)], target)[1] for s in have]
-            to_reach[m] = _median([e if e is not None else math.inf for e in ev])
-        ok2 &= to_reach["ateams"] < min(to_reach["cmaes"], to_reach["tpe"])
+        bar1 = "- | - | -"
+        if judge1:
+            ratios, ga_finals, at_finals = [], [], []
+            for s in have:
+                ga, at = results[(sc, "baseline", s)], results[(sc, "ateams", s)]
+                g = final(ga)
+                t, _ = reach(at, g + tolerance(g)) if math.isfinite(g) else (None, None)
+                ratios.append(t / ga["last_evaluation_s"] if t is not None else math.inf)
+                ga_finals.append(g)
+                at_finals.append(final(at))
+            r_med = _median(ratios)
+            g_med, a_med = _median(ga_finals), _median(at_finals)
+            ok1 &= r_med <= 0.5 and a_med <= g_med + tolerance(g_med)
+            bar1 = f"{g_med:.2f} | {a_med:.2f} | {r_med:.2f} ({sum(x <= 0.5 for x in ratios)}/{len(have)})"
+        bar2 = "-"
+        if judge2:
+            to_reach = {}
+            for m in ("ateams", "cmaes", "tpe"):
+                ev = [reach(results[(sc, m, s)], target)[1] for s in have]
+                to_reach[m] = _median([e if e is not None else math.inf for e in ev])
+            ok2 &= to_reach["ateams"] < min(to_reach["cmaes"], to_reach["tpe"])
+            bar2 = f"{to_reach['ateams']:.0f} / {to_reach['cmaes']:.0f} / {to_reach['tpe']:.0f}"
         hits = sum(reach(results[(sc, "ateams", s)], target)[0] is not None for s in have)
         ok3 &= hits == len(have)
-        rows.append(
-            f"| {sc} | {g_med:.2f} | {a_med:.2f} | {r_med:.2f} ({sum(x <= 0.5 for x in ratios)}/{len(have)}) "
-            f"| {to_reach['ateams']:.0f} / {to_reach['cmaes']:.0f} / {to_reach['tpe']:.0f} "
-            f"| {hits}/{len(have)} |"
-        )
-    verdict = {True: "met", False: "not met"} if judged else {True: "not judged", False: "not judged"}
+        rows.append(f"| {sc} | {bar1} | {bar2} | {hits}/{len(have)} |")
+
+    def verdict(ok: bool, judge: bool = True, needs: str = "") -> str:
+        if not judged or not judge:
+            return f"not judged{f' (needs {needs})' if needs else ''}"
+        return "met" if ok else "not met"
+
     lines += [
         *rows,
         "",
         f"- Bar 1 (A-Teams within tolerance of the GA's final in at most half the GA's wall time, final "
-        f"no worse than the GA's by more than the tolerance; medians): **{verdict[ok1]}**",
+        f"no worse than the GA's by more than the tolerance; medians): "
+        f"**{verdict(ok1, judge1, 'ateams and baseline')}**",
         f"- Bar 2 (fewer evaluations than CMA-ES and TPE to the best-found target; medians): "
-        f"**{verdict[ok2]}**",
+        f"**{verdict(ok2, judge2, 'ateams, cmaes and tpe')}**",
         f"- Bar 3 (A-Teams reaches the best-found target on every seed of every scenario): "
-        f"**{verdict[ok3]}**",
+        f"**{verdict(ok3)}**"
+        + ("" if set(present) == set(METHODS) else f" (the target is the best of {', '.join(present)} only)"),
     ]
     return lines
 
@@ -369,6 +381,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="scenario 3, one seed, small budgets")
     ap.add_argument("--scenarios", nargs="+", default=["scenario1", "scenario2", "scenario3"])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    ap.add_argument(
+        "--methods",
+        nargs="+",
+        choices=METHODS,
+        default=list(METHODS),
+        help="a subset, e.g. ateams baseline for bar 1 on more seeds (Optuna's samplers need the "
+        "baseline: their budget is its evaluations); its files are compare_<methods>.*",
+    )
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--population", type=int, default=30)
     ap.add_argument("--generations", type=int, default=11)
@@ -389,7 +409,14 @@ def main(argv: list[str] | None = None) -> int:
         help="only the re-solved view, from the JSON in --out, into compare_resolved.md",
     )
     args = ap.parse_args(argv)
+    methods = [m for m in METHODS if m in args.methods]
+    if {"cmaes", "tpe"} & set(methods) and "baseline" not in methods:
+        ap.error("--methods: cmaes and tpe get the GA's evaluations as their budget; add baseline")
     name = "compare_quick" if args.quick else "compare"
+    if methods != list(METHODS):
+        name += "_" + "_".join(methods)  # a subset never overwrites the full comparison
+    prefix = name.removeprefix("compare").removeprefix("_")
+    prefix = f"{prefix}_" if prefix else ""  # of the pictures: convergence_<scenario>.png
     if args.resolve:
         results = load_runs(args.out / f"{name}.json")
         scenarios = sorted({k[0] for k in results})
@@ -403,7 +430,7 @@ def main(argv: list[str] | None = None) -> int:
         write_report(args.out / f"{name}_resolved.md", lines)
         return 0
     if args.redraw:
-        redraw(args.out / f"{name}.json", args.out, "quick_" if args.quick else "")
+        redraw(args.out / f"{name}.json", args.out, prefix)
         return 0
     if args.quick:
         args.scenarios, args.seeds, args.population, args.generations, args.inner_budget = (
@@ -419,11 +446,13 @@ def main(argv: list[str] | None = None) -> int:
         for sc in args.scenarios:
             for seed in args.seeds:
                 for m in ("baseline", "ateams", "cmaes", "tpe"):  # the GA first: it sets the budget
+                    if m not in methods:
+                        continue
                     ga = results.get((sc, "baseline", seed))
                     r = results[(sc, m, seed)] = one(m, sc, seed, args, root, ga and ga["evaluations"])
                     if r["stop_reason"] == "interrupted":
                         raise SystemExit("interrupted: no table is written (it would mix in a cut run)")
-                for m in METHODS:
+                for m in methods:
                     r = results[(sc, m, seed)]
                     best = r["best"]["objective_min"] if r["best"] else float("nan")
                     print(
@@ -436,12 +465,12 @@ def main(argv: list[str] | None = None) -> int:
         table += ["", *reverified_section(results, args.scenarios, args.seeds, args.resolve_budget)]
     args.out.mkdir(parents=True, exist_ok=True)
     for sc in args.scenarios:
-        draw(results, sc, args.out / f"{'quick_' if args.quick else ''}convergence_{sc}.png")
+        draw(results, sc, args.out / f"{prefix}convergence_{sc}.png")
     title = f"A-Teams against the GA baseline and Optuna{' (quick mode)' if args.quick else ''}"
     text = "\n".join(
         [
             *report_header(title, "bench.compare", argv),
-            f"- scenarios {args.scenarios}, seeds {args.seeds}, {args.workers} workers, "
+            f"- methods {methods}, scenarios {args.scenarios}, seeds {args.seeds}, {args.workers} workers, "
             f"population {args.population}, "
             f"GA generations {args.generations}, inner solver deterministic budget {args.inner_budget}",
             "- Optuna's samplers get the distinct evaluations the GA used on that seed",

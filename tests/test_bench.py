@@ -68,3 +68,40 @@ def test_landscape_refuses_a_range_past_a_genes_bounds(capsys: pytest.CaptureFix
     with pytest.raises(SystemExit):
         main([*args, "--vary", "w2=2:6:2", "--vary", "w2=8:9:1"])
     assert "two different genes" in capsys.readouterr().err
+
+
+def _run(history: list[tuple[float, int, float]], last_s: float = 10.0) -> dict:
+    """A compare result of a run whose best went through (t_s, evaluations, objective)."""
+    hist = [{"t_s": t, "evaluations": e, "objective_min": o, "key": f"k{e}"} for t, e, o in history]
+    return {
+        "history": hist,
+        "best": {"objective_min": history[-1][2], "feasible": True},
+        "last_evaluation_s": last_s,
+    }
+
+
+def test_compare_bars_judge_only_what_the_methods_run_can_tell() -> None:
+    from bench.compare import bars
+
+    # The GA ends at 20.0 at 10 s; A-Teams is within its tolerance (21.0) at 4 s: bar 1 met.
+    results = {
+        ("scenario1", "baseline", 0): _run([(2.0, 10, 30.0), (10.0, 300, 20.0)]),
+        ("scenario1", "ateams", 0): _run([(2.0, 10, 25.0), (4.0, 80, 20.5), (20.0, 600, 19.0)]),
+    }
+    text = "\n".join(bars(results, ["scenario1"], [0]))
+    assert "| scenario1 | 20.00 | 19.00 | 0.40 (1/1) | - | 1/1 |" in text
+    assert "**met**" in text.split("Bar 1")[1].splitlines()[0]
+    assert "not judged (needs ateams, cmaes and tpe)" in text
+    assert "the target is the best of ateams, baseline only" in text
+    # Slower than half the GA's time: not met.
+    results[("scenario1", "ateams", 0)] = _run([(2.0, 10, 25.0), (6.0, 120, 20.5)])
+    assert "**not met**" in "\n".join(bars(results, ["scenario1"], [0])).split("Bar 1")[1].splitlines()[0]
+
+
+def test_compare_methods_refuses_optuna_without_the_baseline(capsys: pytest.CaptureFixture[str]) -> None:
+    from bench.compare import main as compare
+
+    with pytest.raises(SystemExit) as exc:
+        compare(["--methods", "ateams", "cmaes"])
+    assert exc.value.code == 2
+    assert "add baseline" in capsys.readouterr().err
