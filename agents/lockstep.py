@@ -49,6 +49,7 @@ class LocalContext:
         self.space = ParamSpace.of(scenario)
         self.capacity = store.config.population_size
         self.rng = rng
+        self.priority = 0  # taking turns, the lockstep has no queue to put a job first in
         self._evaluate = evaluate
 
     def population(self) -> list[Member]:

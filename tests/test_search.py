@@ -17,7 +17,10 @@ from population_store.ranking import sort_members
 from scenarios import load_scenario
 
 
-def member(key: str, params: list[float], obj: float, feasible: bool = True, dropped: int = 0) -> Member:
+def member(
+    key: str, params: list[float], obj: float, feasible: bool = True, dropped: int = 0, eval_index: int = 100
+) -> Member:
+    """A member of a run well under way (past the NM's warm-up), unless eval_index says otherwise."""
     return Member(
         key=key,
         params=params,
@@ -28,7 +31,7 @@ def member(key: str, params: list[float], obj: float, feasible: bool = True, dro
         ugv_over_mj=0.0,
         agent="t",
         created_s=0.0,
-        eval_index=0,
+        eval_index=eval_index,
     )
 
 
@@ -40,6 +43,7 @@ class FakeContext:
     objective: object  # callable(params) -> (objective, feasible)
     capacity: int = 5
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+    priority: int = 0
     members: dict = field(default_factory=dict)
     asked: list = field(default_factory=list)
     total: object = None  # optionally callable(params) -> the UGV's total time, min
@@ -320,15 +324,76 @@ def test_a_plan_that_ties_a_polished_start_of_its_depot_counts_as_polished(space
     assert compass.begin(pool, FakeContext(space, lambda x: (0.0, True))).start.key == "d3"
 
 
+def test_nelder_mead_polish_asks_the_reflection_and_expansion_together() -> None:
+    """The simplex converges on a bowl within the bounds, and a step asks two points at once
+    (the expansion beside the reflection), one (a contraction) or a shrink's n: asked one at a
+    time, a polish took four times the wall time of the lockstep's in an asynchronous run."""
+    from agents.search.nelder_mead import polish
+
+    centre = np.array([0.3, -0.2])
+    batches: list[int] = []
+
+    def f(xs: list[np.ndarray]) -> list[float]:
+        batches.append(len(xs))
+        return [float(np.sum((x - centre) ** 2)) for x in xs]
+
+    x0 = np.array([[1.0, 1.0], [1.5, 1.0], [1.0, 0.4]])
+    low, high = np.array([-1.0, -1.0]), np.array([2.0, 2.0])
+    seen: list[np.ndarray] = []
+
+    def g(xs: list[np.ndarray]) -> list[float]:
+        seen.extend(xs)
+        return f(xs)
+
+    polish(g, x0, f(list(x0)), low, high)
+    best = min(seen, key=lambda x: float(np.sum((x - centre) ** 2)))
+    assert np.allclose(best, centre, atol=0.01)
+    assert all(np.all(x >= low) and np.all(x <= high) for x in seen)
+    assert batches[1:] and set(batches[1:]) <= {1, 2} and batches[1:].count(2) > batches[1:].count(1)
+    # A bound in the way: the minimum is clipped to it, not stepped past.
+    seen.clear()
+    polish(g, x0, f(list(x0)), np.array([0.5, 0.5]), high)
+    assert np.allclose(min(seen, key=lambda x: float(np.sum((x - centre) ** 2))), [0.5, 0.5], atol=0.01)
+
+
+def test_nelder_mead_waits_for_the_first_plans_before_it_polishes(space: ParamSpace) -> None:
+    """Its jobs go first: started on the run's first feasible plan, it would walk from it ahead
+    of the constructor's first batch, whatever its depot."""
+    from agents.search.base import WARMUP_EVALS
+
+    start = list(space.clip([10.0, 5.0, 8.0, 9.0, 20.0, 20.0, 2.0]))
+    ctx = FakeContext(space, lambda x: (sum(x), True))
+    ctx.members = {"s": member("s", start, sum(start), eval_index=3)}
+    NelderMeadImprover().step(ctx)
+    assert ctx.asked == []
+    ctx.members["t"] = member("t", start, 1e3, feasible=False, eval_index=WARMUP_EVALS)
+    NelderMeadImprover().step(ctx)
+    assert ctx.asked and all(x[6] == 2.0 for x in ctx.asked)
+
+
+def test_nelder_mead_asks_first_only_for_a_polish_from_the_best(space: ParamSpace) -> None:
+    start = list(space.clip([10.0, 5.0, 8.0, 9.0, 20.0, 20.0, 2.0]))
+    other = list(space.clip([12.0, 6.0, 9.0, 10.0, 30.0, 10.0, 3.0]))
+    ctx = FakeContext(space, lambda x: (500.0, True))  # nothing improves: the pool stays as it is
+    ctx.members = {"a": member("a", start, 20.0), "b": member("b", other, 30.0)}
+    nm = NelderMeadImprover()
+    nm.step(ctx)
+    assert ctx.priority == 1 and all(x[6] == 2.0 for x in ctx.asked)  # from the best, d2
+    ctx.asked.clear()
+    nm.step(ctx)
+    assert ctx.priority == 0 and all(x[6] == 3.0 for x in ctx.asked)  # then d3's best: in turn
+
+
 def test_nelder_mead_ends_a_polish_that_stops_improving(space: ParamSpace) -> None:
-    """On a plateau a polish gives up after STALL_EVALS evaluations, not its whole budget."""
+    """On a plateau a polish gives up after STALL_EVALS evaluations (the batch under way
+    finished: at most a shrink's six), not its whole budget."""
     from agents.search.nelder_mead import MAX_EVALS, STALL_EVALS
 
     ctx = FakeContext(space, lambda x: (28.07, True))
     start = list(space.clip([10.0, 5.0, 8.0, 9.0, 20.0, 20.0, 2.0]))
     ctx.members = {"s": member("s", start, 28.07)}
     NelderMeadImprover().step(ctx)
-    assert STALL_EVALS < MAX_EVALS and len(ctx.asked) == STALL_EVALS
+    assert STALL_EVALS + 6 < MAX_EVALS and STALL_EVALS <= len(ctx.asked) < STALL_EVALS + 6
 
     ctx = FakeContext(space, lambda x: (sum(x), True))  # improving: runs its whole budget
     ctx.members = {"s": member("s", start, sum(start))}

@@ -16,6 +16,7 @@ class Context(Protocol):
     space: ParamSpace
     capacity: int
     rng: np.random.Generator
+    priority: int  # of the jobs evaluate() asks for (higher is leased first); an agent may set it
 
     def population(self) -> list[Member]:
         """The current population, sorted best first."""
@@ -40,7 +41,8 @@ class Agent(Protocol):
     """An agent's search logic: one step of work per call."""
 
     kind: str
-    # Optional: ``priority`` (int, default 0): the store leases higher-priority jobs first.
+    # Optional: ``priority`` (int, default 0): the store leases higher-priority jobs first. The
+    # process wrapper sets ctx.priority from it; an agent may change ctx.priority per step.
 
     def step(self, ctx: Context) -> None: ...
 
@@ -59,3 +61,14 @@ def screened(over_mj: float) -> float:
     evaluation could give it (nothing dropped, a zero objective). It ranks after every feasible
     plan, and by how far over the energy it is among the infeasible ones."""
     return 1e4 + 1e2 * over_mj
+
+
+WARMUP_EVALS = 12  # the constructor's first batch (8) and the GA's first children (4)
+
+
+def warmed_up(pop: list[Member]) -> bool:
+    """Whether the run has had WARMUP_EVALS evaluations (the latest member's index tells; a
+    resumed run or an agent attached late has). A local search whose jobs go first and that
+    started sooner would walk from the first feasible plan, whatever its depot, ahead of the
+    constructor's first plans; in lockstep the NM's first turn comes after these twelve."""
+    return any(m.eval_index >= WARMUP_EVALS for m in pop)
