@@ -1,13 +1,13 @@
 """Nelder-Mead improver: a simplex over the six continuous genes (bounded; the depot held),
 each function value an evaluation job, two at a time (``polish``). Each polish starts from the
 best member it has not polished yet among the overall best, the best of each depot and the next
-few: re-polishing
-an unchanged best wastes the budget, and the best of another depot may sit in a better basin.
-When all of those are done it restarts from one of them with a fresh random simplex, so ties
-and plateaus do not stall it. A plan that ties with a polished start of its depot counts as
-polished (``Polished``). A vertex over the UGV's energy (``ParamSpace.over_energy_mj``) is
-given ``screened``'s value without an evaluation: the simplex walks along the energy's edge,
-where the best plans are, and a polish spends its MAX_EVALS on plans within it."""
+few: re-polishing an unchanged best wastes the budget, and the best of another depot may sit
+in a better basin. When all of those are done it restarts from one of them with a fresh random
+simplex, so ties and plateaus do not stall it. A plan that ties with a polished start of its
+depot counts as polished (``Polished``). A vertex over the UGV's energy
+(``ParamSpace.over_energy_mj``) is given ``screened``'s value without an evaluation: the
+simplex walks along the energy's edge, where the best plans are, and a polish spends its
+MAX_EVALS on plans within it."""
 
 from __future__ import annotations
 
