@@ -6,10 +6,18 @@ answers a query with ``reply_err`` and drops a sample with a logged reason.
 
 from __future__ import annotations
 
-from typing import Any, Literal, TypeVar
+from typing import Annotated, Any, Literal, TypeVar
 
 import msgpack
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictBool,
+    StringConstraints,
+    ValidationError,
+    field_validator,
+)
 
 VERSION = 1
 MAX_MESSAGE_BYTES = 1 << 20
@@ -20,10 +28,27 @@ class ProtocolError(ValueError):
     """A message that is not ours: garbage, wrong version, foreign run, too large."""
 
 
+NAME_PATTERN = r"^[A-Za-z0-9_.-]{1,64}$"
+Name = Annotated[str, StringConstraints(pattern=NAME_PATTERN)]
+"""A run, agent or worker id: each becomes one chunk of a zenoh key (``ateams/<run>/evaluated/
+<agent>``), where '/', '*', '$', '#', '?' or an empty chunk make an invalid key or a wildcard
+that reaches other runs. Checked on arrival: a bad name used to pass until the store put a note
+on its key, after the result was recorded, and the error reply then stopped the worker."""
+
+
+def check_name(value: str, what: str = "run id") -> str:
+    """A Name, or a ValueError that says what a valid one is (for the CLI and team files)."""
+    import re
+
+    if not re.fullmatch(NAME_PATTERN, value):
+        raise ValueError(f"{what} {value!r}: use 1-64 letters, digits, '_', '.' or '-'")
+    return value
+
+
 class Message(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     v: Literal[1] = VERSION
-    run: str = Field(min_length=1, max_length=128)
+    run: Name
 
 
 class Member(BaseModel):
@@ -50,19 +75,21 @@ class RunConfig(Message):
     """The run's settings, fixed when it is created; every joining process asks for them."""
 
     scenario: dict[str, Any]
-    population_size: int = 30
-    rounds: int = 5
-    max_evals: int | None = None
-    max_minutes: float | None = None
-    seed: int = 0
-    lease_s: float = 30.0
-    generations: int = 11
+    # Bounds: a population of 0 never asks the constructor for plans and a run without workers
+    # never leases, so neither converges; rounds 0 stops at the first feasible plan.
+    population_size: int = Field(30, ge=2)
+    rounds: int = Field(5, ge=1)
+    max_evals: int | None = Field(None, ge=1)
+    max_minutes: float | None = Field(None, gt=0)
+    seed: int = Field(0, ge=0)
+    lease_s: float = Field(30.0, gt=0)
+    generations: int = Field(11, ge=1)
     """For the GA baseline: how many generations it runs."""
 
 
 class SubmitRequest(Message):
-    agent: str
-    kind: str
+    agent: Name
+    kind: Name
     candidates: list[list[float]] = Field(max_length=1000)
     priority: int = Field(0, ge=0, le=9)
     """Higher is leased first: an agent that waits on one candidate at a time (the polish)
@@ -82,7 +109,7 @@ class SubmitReply(Message):
 
 
 class LeaseRequest(Message):
-    worker: str
+    worker: Name
 
 
 class Job(BaseModel):
@@ -98,13 +125,40 @@ class LeaseReply(Message):
     stopped: bool = False
 
 
+class EvaluationSummary(BaseModel):
+    """The fields of an evaluation the store ranks by, checked strictly: ``"feasible": "false"``
+    read as ``bool`` is True, and a NaN objective, once stored, made the run's database fail to
+    load on resume (and ``ateams run`` end without its result). The rest of the evaluation (the
+    routes, the timeline) is kept as it came."""
+
+    model_config = ConfigDict(extra="allow", allow_inf_nan=False)
+    key: str
+    params: list[float] = Field(min_length=7, max_length=7)
+    feasible: StrictBool
+    objective_min: float
+    total_time_min: float
+    dropped: list[Any]
+    ugv_energy_over_mj: float = Field(0.0, ge=0)
+    failed: StrictBool = False
+
+
 class CompleteRequest(Message):
-    worker: str
+    worker: Name
     job_id: int
     key: str
     evaluation: dict[str, Any]
     lease_next: bool = False
     """Lease the next job in the same round trip."""
+
+    @field_validator("evaluation")
+    @classmethod
+    def _summary(cls, ev: dict[str, Any]) -> dict[str, Any]:
+        try:
+            EvaluationSummary.model_validate(ev)
+        except ValidationError as exc:
+            e = exc.errors()[0]
+            raise ValueError(f"{'.'.join(map(str, e['loc']))}: {e['msg']}") from None
+        return ev
 
 
 class CompleteReply(Message):
@@ -123,7 +177,7 @@ class ResultsReply(Message):
 
 
 class RemoveRequest(Message):
-    agent: str
+    agent: Name
     keys: list[str] = Field(max_length=10000)
     reason: str = ""
 
@@ -135,7 +189,7 @@ class RemoveReply(Message):
 class StopRequest(Message):
     """Stop the run (asked by a user or by an agent that has finished, like the GA baseline)."""
 
-    agent: str
+    agent: Name
     reason: str = Field(min_length=1, max_length=500)
 
 

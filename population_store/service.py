@@ -98,6 +98,15 @@ class StoreService:
                 log.warning("worker %s is not online: %d job(s) back in the queue", worker, n)
 
     # -- request plumbing ----------------------------------------------------------------
+    def _publish(self, key: str, payload: bytes) -> None:
+        """Put a sample; a failure is logged, never raised: the state it announces is committed
+        already, and an error reply to the request that changed it would tell a worker that its
+        acknowledged result was not taken."""
+        try:
+            self.session.put(key, payload)
+        except Exception:
+            log.exception("could not publish on %s", key)
+
     def _wrap(self, model: type, fn: Callable) -> Callable[[zenoh.Query], None]:
         def handler(query: zenoh.Query) -> None:
             try:
@@ -134,7 +143,7 @@ class StoreService:
         accepted = iter(self.store.submit(msg.agent, msg.kind, plans, msg.priority))
         out = [it if it is not None else next(accepted) for it in items]
         if self.store.next_job_id != before:  # new work: wake idle workers
-            self.session.put(self.keys.queued, b"")
+            self._publish(self.keys.queued, b"")
         return SubmitReply(run=self.run, items=out, stopped=self.store.stopped)
 
     def _lease(self, msg: LeaseRequest) -> LeaseReply:
@@ -147,10 +156,10 @@ class StoreService:
             update = PopulationUpdate(
                 run=self.run, seq=self.store.seq, added=[c.member], best=self.store.best()
             )
-            self.session.put(self.keys.population, encode(update))
+            self._publish(self.keys.population, encode(update))
             note = encode(Evaluated(run=self.run, member=c.member))
             for agent in c.waiters:
-                self.session.put(self.keys.evaluated(agent), note)
+                self._publish(self.keys.evaluated(agent), note)
             self._check_stop()
         nxt = self.store.lease(msg.worker, time.time()) if msg.lease_next else None
         return CompleteReply(
@@ -167,16 +176,14 @@ class StoreService:
         if gone:
             log.info("%s removed %d member(s): %s", msg.agent, len(gone), msg.reason)
             update = PopulationUpdate(run=self.run, seq=self.store.seq, removed=gone, best=self.store.best())
-            self.session.put(self.keys.population, encode(update))
+            self._publish(self.keys.population, encode(update))
         return RemoveReply(run=self.run, removed=len(gone))
 
     def _stop(self, msg: StopRequest) -> StopReply:
         if not self.store.stopped:
             log.info("%s asks to stop: %s", msg.agent, msg.reason)
             self.store.stop(msg.reason)
-            self.session.put(
-                self.keys.control, encode(Control(run=self.run, action="stop", reason=msg.reason))
-            )
+            self._publish(self.keys.control, encode(Control(run=self.run, action="stop", reason=msg.reason)))
         return StopReply(run=self.run, stopped=True, reason=self.store.stop_reason or msg.reason)
 
     def _population(self, _msg: PopulationRequest) -> PopulationSnapshot:
@@ -203,7 +210,7 @@ class StoreService:
         reason = self.store.check_stop(time.time())
         if reason and not was:
             log.info("stopping: %s", reason)
-            self.session.put(self.keys.control, encode(Control(run=self.run, action="stop", reason=reason)))
+            self._publish(self.keys.control, encode(Control(run=self.run, action="stop", reason=reason)))
 
     def tick(self) -> Stats:
         with self.lock:
@@ -232,11 +239,11 @@ class StoreService:
                 stop_reason=self.store.stop_reason,
             )
             if self.store.stopped:
-                self.session.put(
+                self._publish(
                     self.keys.control,
                     encode(Control(run=self.run, action="stop", reason=self.store.stop_reason)),
                 )
-        self.session.put(self.keys.stats, encode(stats))
+        self._publish(self.keys.stats, encode(stats))
         return stats
 
     def others_alive(self) -> bool:

@@ -273,3 +273,64 @@ def test_a_process_whose_unwinding_hangs_after_sigterm_is_ended_by_its_alarm() -
         if p.poll() is None:
             p.kill()
             p.wait()
+
+
+@pytest.mark.parametrize("cluster", [2.0], indirect=True)
+def test_forged_results_and_names_are_refused_and_the_run_survives(cluster: Cluster) -> None:
+    """A result whose ranked fields are wrong (a string for a bool, a NaN objective) and requests
+    whose names are not key chunks are refused with the reason; nothing is recorded, the store
+    and a real worker go on, the job's lease runs out and the worker's result is taken, and the
+    database still opens (a stored NaN used to make it fail to load)."""
+    import math
+
+    import msgpack
+
+    from population_store.bus import request
+    from population_store.protocol import LeaseReply, LeaseRequest, ProtocolError
+    from population_store.sqlite_store import SqliteStore
+
+    def refusal(key: str, raw: dict) -> str:
+        """The store's error reply to a raw message (the first reply: the query's end comes later)."""
+        reply = next(iter(cluster.session.get(key, payload=msgpack.packb(raw), timeout=10)))
+        assert reply.err is not None, "the store took a forged message"
+        return reply.err.payload.to_bytes().decode()
+
+    (key,) = cluster.submit(1)
+    lease = request(
+        cluster.session, cluster.keys.jobs, LeaseRequest(run=cluster.run, worker="forger"), LeaseReply
+    )
+    assert lease.job is not None and lease.job.key == key
+    good = {"key": key, "params": lease.job.params, "feasible": True, "objective_min": 1.0}
+    good |= {"total_time_min": 50.0, "dropped": []}
+    forged = [
+        ({**good, "feasible": "false"}, "feasible: Input should be a valid boolean"),
+        ({**good, "objective_min": math.nan}, "objective_min: Input should be a finite number"),
+        ({k: v for k, v in good.items() if k != "total_time_min"}, "total_time_min: Field required"),
+    ]
+    for evaluation, reason in forged:
+        raw = {"v": 1, "run": cluster.run, "worker": "forger", "job_id": lease.job.job_id, "key": key}
+        assert reason in refusal(cluster.keys.complete, {**raw, "evaluation": evaluation})
+    for name in ("", "bad#agent", "a/b", "**"):
+        raw = {"v": 1, "run": cluster.run, "agent": name, "kind": "ga", "candidates": [lease.job.params]}
+        (reply,) = list(cluster.session.get(cluster.keys.submit, payload=msgpack.packb(raw), timeout=10))
+        assert (
+            reply.err is not None
+            and "agent: String should match pattern" in reply.err.payload.to_bytes().decode()
+        )
+    assert cluster.done_keys([key]) == set()
+    worker = cluster.start_worker("a", "sleep:0.2")  # leases the job once the forger's lease runs out
+    cluster.wait_all_done([key], 60)
+    cluster.check_consistent([key])
+    with pytest.raises(ProtocolError, match="worker: String should match pattern"):
+        bad = LeaseRequest.model_construct(run=cluster.run, worker="x*")
+        request(cluster.session, cluster.keys.jobs, bad, LeaseReply)
+    assert worker.poll() is None and cluster.procs["store"].poll() is None
+    cluster.kill("a", signal.SIGTERM)
+    cluster.kill("store", signal.SIGTERM)
+    reopened = SqliteStore.create_or_open(cluster.db, None)
+    try:
+        member = reopened.archive[key]
+        assert member.feasible and math.isfinite(member.objective_min)
+    finally:
+        reopened.close()
+

@@ -8,12 +8,16 @@ import msgpack
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pydantic import ValidationError
 
 from population_store.protocol import (
     MAX_MESSAGE_BYTES,
+    CompleteRequest,
     LeaseRequest,
     ProtocolError,
+    RunConfig,
     SubmitRequest,
+    check_name,
     decode,
     encode,
 )
@@ -59,3 +63,80 @@ def test_fuzzed_bytes_only_ever_raise_protocol_error(data: bytes) -> None:
 def test_fuzzed_maps_only_ever_raise_protocol_error(raw: dict) -> None:
     with contextlib.suppress(ProtocolError):
         decode(msgpack.packb(raw), SubmitRequest, run="r1")
+
+
+@pytest.mark.parametrize("name", ["", "a/b", "x*", "a#b", "$v", "a?b", "é", "x" * 65])
+def test_names_that_are_not_one_key_chunk_are_refused(name: str) -> None:
+    """A run, agent or worker id becomes one chunk of a zenoh key: a '/', a wildcard or an
+    empty chunk would make an invalid key or reach other runs' keys."""
+    with pytest.raises(ProtocolError, match="String should match pattern"):
+        decode(msgpack.packb({"v": 1, "run": "r1", "worker": name}), LeaseRequest, run="r1")
+    with pytest.raises(ValueError, match="use 1-64 letters"):
+        check_name(name, "agent")
+
+
+def test_good_names_pass() -> None:
+    for name in ("r1", "ga-host.example.org-1234", "run_2026.12.16", "x" * 64):
+        assert check_name(name) == name
+        assert decode(msgpack.packb({"v": 1, "run": "r1", "worker": name}), LeaseRequest, run="r1")
+
+
+def _complete(evaluation: dict) -> bytes:
+    return msgpack.packb(
+        {"v": 1, "run": "r1", "worker": "w", "job_id": 1, "key": "k", "evaluation": evaluation}
+    )
+
+
+GOOD_EVALUATION = {
+    "key": "k",
+    "params": [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 1.0],
+    "feasible": True,
+    "objective_min": 3.5,
+    "total_time_min": 80.0,
+    "dropped": [],
+    "routes": [[0, 1, 2]],  # the rest of an evaluation is kept as it came
+}
+
+
+@pytest.mark.parametrize(
+    ("change", "needle"),
+    [
+        ({"feasible": "false"}, "feasible: Input should be a valid boolean"),
+        ({"feasible": 0}, "feasible: Input should be a valid boolean"),
+        ({"objective_min": float("nan")}, "objective_min: Input should be a finite number"),
+        ({"total_time_min": float("inf")}, "total_time_min: Input should be a finite number"),
+        ({"params": [1.0] * 6}, "params: List should have at least 7 items"),
+        ({"ugv_energy_over_mj": -1.0}, "ugv_energy_over_mj: Input should be greater than or equal to 0"),
+        ({"objective_min": None}, "objective_min: Input should be a valid number"),
+    ],
+)
+def test_results_with_bad_ranked_fields_are_refused(change: dict, needle: str) -> None:
+    with pytest.raises(ProtocolError, match=needle):
+        decode(_complete({**GOOD_EVALUATION, **change}), CompleteRequest, run="r1")
+
+
+def test_a_good_result_keeps_all_its_fields() -> None:
+    req = decode(_complete(GOOD_EVALUATION), CompleteRequest, run="r1")
+    assert req.evaluation == GOOD_EVALUATION
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("population_size", 0),
+        ("population_size", 1),
+        ("rounds", 0),
+        ("max_evals", 0),
+        ("max_minutes", 0.0),
+        ("max_minutes", -1.0),
+        ("seed", -1),
+        ("lease_s", 0.0),
+        ("generations", 0),
+    ],
+)
+def test_run_settings_out_of_range_are_refused(field: str, value: float) -> None:
+    """A population of 0 never asks for plans and rounds 0 stops at the first feasible one:
+    neither is a run anyone meant, so neither is accepted."""
+    with pytest.raises(ValidationError, match=field):
+        RunConfig(run="r1", scenario={}, **{field: value})
+    assert RunConfig(run="r1", scenario={}).population_size == 30
