@@ -2,7 +2,8 @@
 
 A process that exits with 0 is done (the run stopped); one that crashes or is killed is
 started again after a back-off that doubles up to a cap (and resets once it has run for a
-minute). The launcher leaves when every process is done, or on Ctrl-C / SIGTERM.
+minute), unless the team's store has finished: the run is over. The launcher leaves when every
+process is done, or on Ctrl-C / SIGTERM.
 """
 
 from __future__ import annotations
@@ -90,13 +91,17 @@ class Launcher:
 
     def _start(self, s: Supervised) -> None:
         log = open(self.log_dir / f"{s.name}.log", "ab") if self.log_dir else subprocess.DEVNULL  # noqa: SIM115
-        s.proc = subprocess.Popen(
-            [sys.executable, "-m", "agents.cli.main", *s.args],
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-            preexec_fn=die_with_parent,
-        )
+        try:
+            s.proc = subprocess.Popen(
+                [sys.executable, "-m", "agents.cli.main", *s.args],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+                preexec_fn=die_with_parent,
+            )
+        finally:
+            if log is not subprocess.DEVNULL:
+                log.close()  # the child has its own copy: one left open per start ran out of files
         s.started_at = time.monotonic()
         self._say(f"started {s.name} (pid {s.proc.pid}){f', restart {s.restarts}' if s.restarts else ''}")
 
@@ -140,6 +145,10 @@ class Launcher:
                         s.done = True
                         self._say(f"{s.name} exited with {code}; not restarted (supervise.restart = false)")
                         continue
+                    if self._run_over():
+                        s.done = True
+                        self._say(f"{s.name} exited with {code} after the run stopped; not restarted")
+                        continue
                     healthy = now - s.started_at >= HEALTHY_S
                     s.backoff = (
                         sup.backoff_s if healthy or not s.backoff else min(s.backoff * 2, sup.max_backoff_s)
@@ -157,6 +166,12 @@ class Launcher:
             return 0
         finally:
             self.stop()
+
+    def _run_over(self) -> bool:
+        """Whether this team's store has finished (it exits with 0 once the run has stopped):
+        a process that fails after that, a worker whose result came too late, is not started
+        again only to find no store and fail again."""
+        return any(s.name == "store" and s.done for s in self.specs)
 
     def stop(self, grace_s: float = 10.0) -> None:
         live = [s.proc for s in self.specs if s.proc is not None and s.proc.poll() is None]

@@ -12,12 +12,13 @@ from collections.abc import Callable
 import zenoh
 
 from agents.process import exit_on_sigterm
-from population_store.bus import BusOptions, Keys, open_session, request_retry
+from population_store.bus import BusOptions, Keys, open_session, request, request_retry
 from population_store.protocol import (
     CompleteReply,
     CompleteRequest,
     ConfigRequest,
     Control,
+    EvaluationSummary,
     LeaseReply,
     LeaseRequest,
     ProtocolError,
@@ -69,26 +70,64 @@ def make_evaluator(spec: str, scenario_dict: dict) -> Evaluator:
 
 
 FAILED_RANK = 10**6  # a failed evaluation ranks after every real one
+STOPPED_GRACE_S = 5.0  # after the stop, how long a result is offered to a store that may have gone
+
+
+def failed_result(key: str, params: list[float], reason: str) -> dict:
+    """The result of an evaluation that did not give one: infeasible, ranked last, with why."""
+    return {
+        "key": key,
+        "params": params,
+        "feasible": False,
+        "objective_min": float(FAILED_RANK),
+        "total_time_min": float(FAILED_RANK),
+        "dropped": [],
+        "ugv_energy_over_mj": float(FAILED_RANK),
+        "reasons": [reason],
+        "failed": True,
+    }
 
 
 def evaluate_safely(evaluate: Evaluator, key: str, params: list[float]) -> dict:
-    """An evaluation that raises becomes an infeasible result with the reason, recorded once,
-    instead of killing the worker (and, job after job, every worker)."""
+    """An evaluation that raises, or returns what the store would refuse (a NaN objective, a
+    missing field), becomes an infeasible result with the reason, recorded once, instead of
+    killing the worker (and, job after job, every worker)."""
     try:
-        return evaluate(key, params)
+        result = evaluate(key, params)
+        EvaluationSummary.model_validate(result)
+        return result
     except Exception as exc:
         log.exception("evaluation of %s failed", key)
-        return {
-            "key": key,
-            "params": params,
-            "feasible": False,
-            "objective_min": float(FAILED_RANK),
-            "total_time_min": float(FAILED_RANK),
-            "dropped": [],
-            "ugv_energy_over_mj": float(FAILED_RANK),
-            "reasons": [f"evaluation failed: {type(exc).__name__}: {exc}"],
-            "failed": True,
-        }
+        return failed_result(key, params, f"evaluation failed: {type(exc).__name__}: {exc}")
+
+
+def deliver(
+    session: zenoh.Session, keys: Keys, req: CompleteRequest, stop: threading.Event
+) -> CompleteReply | None:
+    """Hand a result to the store until it is acknowledged; None when it cannot be. The store
+    may be restarting, so a silence is retried for ten minutes, but not once the run has
+    stopped: the store leaves a few seconds after the stop, and a worker that went on offering
+    a result finished after that exited with an error ten minutes later and was restarted by
+    ``ateams launch``, again and again. An error reply (the store refused the message, or
+    failed answering it) is logged and the job left to its lease, which puts it back in the
+    queue: the worker goes on."""
+    end = time.monotonic() + 600.0
+    delay = 0.05
+    while True:
+        patience = STOPPED_GRACE_S if stop.is_set() else 5.0
+        try:
+            return request(session, keys.complete, req, CompleteReply, timeout_s=patience)
+        except ProtocolError as exc:
+            log.error("the store refused the result of job %d (%s): %s", req.job_id, req.key, exc)
+            return CompleteReply(run=req.run, accepted=False)
+        except TimeoutError:
+            if stop.is_set():
+                log.warning("run stopped: the result of job %d (%s) was not delivered", req.job_id, req.key)
+                return None
+            if time.monotonic() >= end:
+                raise
+            stop.wait(delay)
+            delay = min(1.0, delay * 2)
 
 
 def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: str | None = None) -> int:
@@ -134,7 +173,9 @@ def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: 
             req = CompleteRequest(
                 run=run, worker=worker_id, job_id=job.job_id, key=job.key, evaluation=result, lease_next=True
             )
-            ack = request_retry(session, keys.complete, req, CompleteReply, 600)
+            ack = deliver(session, keys, req, stop)
+            if ack is None:
+                break
             done += 1
             if ack.duplicate:
                 log.info("job %d was already done elsewhere", job.job_id)

@@ -334,3 +334,19 @@ def test_forged_results_and_names_are_refused_and_the_run_survives(cluster: Clus
     finally:
         reopened.close()
 
+
+def test_a_result_finished_after_the_store_left_does_not_keep_its_worker(cluster: Cluster) -> None:
+    """The run stops while a worker is evaluating; the store leaves after its linger (3 s) and
+    the worker's result finds nobody. The worker exits with 0 at once instead of offering the
+    result for ten minutes and exiting with an error (which ``ateams launch`` restarted)."""
+    from population_store.bus import request
+    from population_store.protocol import StopReply, StopRequest
+
+    cluster.submit(1)
+    a = cluster.start_worker("a", "sleep:8")
+    wait_for(lambda: cluster.leased_by(a.pid), 30, "worker a to lease the job")
+    stop = StopRequest(run=cluster.run, agent="tester", reason="the test ends the run")
+    assert request(cluster.session, cluster.keys.stop, stop, StopReply).stopped
+    assert cluster.procs["store"].wait(30) == 0
+    assert a.wait(30) == 0
+    assert "was not delivered" in (cluster.root / "a.log").read_text()
