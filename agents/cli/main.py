@@ -18,7 +18,7 @@ from agents.cli.errors import fail, one_line_errors
 from agents.cli.tables import evaluation_table, print_table, route_table, scenarios_table
 from inner_solver import Evaluation, parse_params
 from population_store.bus import BusOptions
-from population_store.protocol import RunConfig
+from population_store.protocol import RunConfig, check_name
 from population_store.sqlite_store import SqliteStore
 from scenarios import builtin_names, load_scenario
 from scenarios.loader import describe_validation_error
@@ -144,13 +144,25 @@ def scenarios_show(
 ConnectOpt = Annotated[list[str], typer.Option("--connect", help="zenoh endpoint(s) to connect to")]
 ListenOpt = Annotated[list[str], typer.Option("--listen", help="zenoh endpoint(s) to listen on")]
 ConfigOpt = Annotated[Path | None, typer.Option("--config", help="a zenoh JSON5 config file")]
-RunOpt = Annotated[str, typer.Option("--run", help="the run id to join")]
+
+
+def _run_id(value: str | None) -> str | None:
+    """A run id is one chunk of the bus's keys (``ateams/<run>/...``)."""
+    if value is None:
+        return None
+    try:
+        return check_name(value)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
+
+
+RunOpt = Annotated[str, typer.Option("--run", help="the run id to join", callback=_run_id)]
 # Options that several commands share, declared once.
 ScenarioOpt = Annotated[str, typer.Option(help="a built-in name or a .toml/.json file")]
-WorkersOpt = Annotated[int, typer.Option(help="evaluation workers (default: cores)")]
+WorkersOpt = Annotated[int, typer.Option(min=1, help="evaluation workers (default: cores)")]
 TimeLimitOpt = Annotated[float | None, typer.Option("--time-limit", help="inner solver wall time (s)")]
 BudgetOpt = Annotated[int | None, typer.Option(help="inner solver deterministic budget")]
-MaxEvalsOpt = Annotated[int | None, typer.Option(help="stop after this many evaluations")]
+MaxEvalsOpt = Annotated[int | None, typer.Option(min=1, help="stop after this many evaluations")]
 MaxMinutesOpt = Annotated[float | None, typer.Option(help="stop after this many minutes")]
 RouterOpt = Annotated[str | None, typer.Option(help="the router's endpoint (default: a free loopback port)")]
 EvaluatorOpt = Annotated[str, typer.Option(help="inner, or sleep:SECONDS (a stand-in for tests)")]
@@ -293,7 +305,9 @@ def run_cmd(
     rounds: Annotated[int, typer.Option(help="rounds of n evaluations without improvement")] = 5,
     out: Annotated[Path, typer.Option(help="where result.json and store.sqlite go")] = Path("out"),
     listen: RouterOpt = None,
-    run: Annotated[str | None, typer.Option("--run", help="the run id (default: a new one)")] = None,
+    run: Annotated[
+        str | None, typer.Option("--run", help="the run id (default: a new one)", callback=_run_id)
+    ] = None,
     resume: Annotated[bool, typer.Option(help="continue the run recorded in --out")] = False,
     evaluator: EvaluatorOpt = "inner",
     lockstep: Annotated[
