@@ -68,6 +68,24 @@ def test_bad_input_one_line_exit_2(args: list[str], needle: str) -> None:
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["run", "--run", "a#b"], "run id 'a#b': use 1-64 letters"),
+        (["worker", "--run", "a/b"], "run id 'a/b': use 1-64 letters"),
+        (["run", "--workers", "0"], "'--workers'"),
+        (["run", "--max-evals", "0"], "'--max-evals'"),
+        (["run", "--population-size", "0"], "population_size: Input should be greater than or equal to 2"),
+    ],
+)
+def test_bad_run_settings_are_refused_before_anything_starts(args: list[str], needle: str) -> None:
+    """A run id becomes a key chunk and a run needs a worker and a population: each is refused
+    at the prompt (exit 2, no traceback) rather than by the store after the processes started."""
+    r = run(*args)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert needle in " ".join(r.stderr.replace("│", " ").split())
+
+
 def test_bad_scenario_file_one_line(tmp_path: Path) -> None:
     p = tmp_path / "bad.toml"
     p.write_text('name = "x"\n[roads]\nhome = [[0, 0]]\n')
