@@ -2,8 +2,9 @@
 
 It shares no code with the model, the construction or the replay: it recomputes
 every leg's distance, time and energy from the reported coordinates and checks
-energy per charge, landing windows, rides, times and coverage. A route that fails
-is never trusted: the evaluation is marked infeasible with the reasons.
+energy per charge, landing windows, take-offs before the UGV leaves, rides, times that
+never run backwards, and coverage. A route that fails is never trusted: the evaluation
+is marked infeasible with the reasons.
 """
 
 from __future__ import annotations
@@ -68,6 +69,10 @@ def check_route(
     for i in range(1, len(route)):
         a, b = route[i - 1], route[i]
         where = f"leg {i} ({a.id} -> {b.id})"
+        if b.depart_min < b.arrive_min - EPS_MIN:
+            errs.append(
+                f"{where}: leaves {b.id} at {b.depart_min:.3f}, before it arrives ({b.arrive_min:.3f})"
+            )
         if b.arrive_min > end_min + EPS_MIN:
             errs.append(f"{where}: arrives at {b.arrive_min:.2f} min after the UGV's end {end_min:.2f}")
         if b.rode:
@@ -87,6 +92,11 @@ def check_route(
                 errs.append(f"{where}: energy after a ride must be 0, reported {b.energy_used_kj}")
             used = 0.0
             continue
+        if a.kind in window and a.depart_min > window[a.kind][2] + EPS_MIN:
+            errs.append(
+                f"{where}: takes off from {a.kind} at {a.depart_min:.3f}, after the UGV left "
+                f"({window[a.kind][2]:.3f})"
+            )
         dist = math.hypot(b.x_km - a.x_km, b.y_km - a.y_km)
         recharged = (
             i == 1 or a.rode or (a.kind != "target" and a.depart_min - a.arrive_min >= t_rech - EPS_MIN)

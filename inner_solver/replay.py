@@ -64,8 +64,8 @@ def _node(kind, node_id, x, y, arr_s, dep_s, rode, used_kj) -> RouteNode:
     return RouteNode(
         kind=kind,
         id=node_id,
-        x_km=round(x, 6),
-        y_km=round(y, 6),
+        x_km=x,  # not rounded: the checker recomputes each leg from these, to 1e-6 min
+        y_km=y,
         arrive_min=arr_s / 60.0,
         depart_min=dep_s / 60.0,
         rode=rode,

@@ -98,3 +98,53 @@ def test_a_route_failing_the_check_makes_the_plan_infeasible(monkeypatch) -> Non
     ev = evaluate_module.evaluate(s, FEASIBLE_PLANS["scenario1"], FAST)
     assert not ev.feasible
     assert any(r.startswith("route check:") for r in ev.reasons), ev.reasons
+
+
+def test_reported_coordinates_are_exact_so_fine_scenarios_check() -> None:
+    """The checker recomputes every leg from the reported coordinates to 1e-6 min; rounding them
+    to the millimetre (as the replay once did) moves a leg by up to 1.4 m, 2.4e-6 min at 10 m/s,
+    and failed good routes of a scenario whose points have more than six decimals."""
+    import numpy as np
+
+    s = load_scenario("scenario1")
+    d = s.model_dump()
+    rng = np.random.default_rng(0)
+    for b in ("home", "b1", "b2"):
+        d["roads"][b] = [
+            [x + rng.uniform(-5e-7, 5e-7), y + rng.uniform(-5e-7, 5e-7)] for x, y in d["roads"][b]
+        ]
+    fine = Scenario.model_validate(d)
+    ev = evaluate(fine, FEASIBLE_PLANS["scenario1"], FAST)
+    assert ev.feasible, ev.reasons
+    exact = {t.id: (t.x_km, t.y_km) for t in scenario_targets(fine)}
+    visited = [n for n in ev.uav.route if n.kind == "target"]
+    assert visited and all((n.x_km, n.y_km) == exact[n.id] for n in visited)
+
+
+def test_time_running_backwards_at_a_node_is_caught(good) -> None:
+    """A node left before it is reached would let the next legs start early."""
+    s, ev = good
+    route = ev.uav.route
+    i = next(k for k, n in enumerate(route) if n.kind == "target")
+    broken = _edit(route, i, depart_min=route[i].arrive_min - 5)
+    assert any("before it arrives" in e for e in _check(s, ev, broken))
+
+
+def test_a_take_off_after_the_ugv_left_its_stop_is_caught(good) -> None:
+    """Landing in the window and recharging is not enough: the UAV must be off the stop before
+    the UGV drives on (else it rode, and a ride is another arc). The later legs move with it,
+    so only the take-off is wrong."""
+    s, ev = good
+    route = ev.uav.route
+    i = next(k for k, n in enumerate(route[:-1]) if n.kind in ("stop1", "stop2") and not route[k + 1].rode)
+    stop = ev.ugv.stops[int(route[i].kind[-1]) - 1]
+    late = stop.leave_min + 3 - route[i].depart_min
+    broken = list(route[:i]) + [
+        n.model_copy(
+            update={"depart_min": n.depart_min + late, "arrive_min": n.arrive_min + (late if k > i else 0)}
+        )
+        for k, n in enumerate(route[i:], i)
+    ]
+    errs = _check(s, ev, broken, t_uav=ev.uav.travel_time_min + late)
+    assert any(f"takes off from {route[i].kind}" in e for e in errs), errs
+    assert not any("before it could" in e for e in errs), errs
