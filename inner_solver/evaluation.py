@@ -86,18 +86,21 @@ class Evaluation(_Model):
     solver: SolverReport
 
 
-def rank_tuple(
-    feasible: bool, objective_min: float, total_time_min: float, dropped: int, over_mj: float
-) -> tuple:
-    """The ranking rule: feasible plans first, by objective (0.01 min) then shorter T_UGV;
-    then infeasible ones by dropped targets, UGV energy over capacity, objective."""
+def tie_break_min(objective: str, total_time_min: float, gap_min: float) -> float:
+    """The ranking's second key: the shorter T_UGV under the gap objective; under
+    ``mission_time`` (whose objective is T_UGV already) the smaller gap."""
+    return gap_min if objective == "mission_time" else total_time_min
+
+
+def rank_tuple(feasible: bool, objective_min: float, tie_min: float, dropped: int, over_mj: float) -> tuple:
+    """The ranking rule: feasible plans first, by objective (0.01 min) then the tie-break
+    (tie_break_min); then infeasible ones by dropped targets, UGV energy over capacity, objective."""
     if feasible:
-        return (0, round(objective_min, 2), round(total_time_min, 2), 0.0)
+        return (0, round(objective_min, 2), round(tie_min, 2), 0.0)
     return (1, dropped, round(over_mj, 6), round(objective_min, 2))
 
 
 def rank_key(ev: Evaluation) -> tuple:
     """Sort key of an evaluation (see rank_tuple)."""
-    return rank_tuple(
-        ev.feasible, ev.objective_min, ev.total_time_min, len(ev.dropped), ev.ugv_energy_over_mj
-    )
+    tie = tie_break_min(ev.objective, ev.total_time_min, ev.gap_min)
+    return rank_tuple(ev.feasible, ev.objective_min, tie, len(ev.dropped), ev.ugv_energy_over_mj)

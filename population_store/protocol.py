@@ -65,6 +65,9 @@ class Member(BaseModel):
     agent: str
     created_s: float  # seconds since the run started
     eval_index: int  # the order in which it was evaluated
+    tie_min: float | None = None
+    """The ranking's tie-break (inner_solver.tie_break_min); None in a run recorded before it
+    was kept, which then ties by T_UGV as it did."""
 
 
 class ConfigRequest(Message):
@@ -140,6 +143,8 @@ class EvaluationSummary(BaseModel):
     dropped: list[Any]
     ugv_energy_over_mj: float = Field(0.0, ge=0)
     failed: StrictBool = False
+    objective: Literal["gap", "mission_time"] = "gap"
+    gap_min: float | None = None
 
 
 class CompleteRequest(Message):

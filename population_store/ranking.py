@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from inner_solver.evaluation import rank_tuple
+from inner_solver.evaluation import rank_tuple, tie_break_min
 from population_store.protocol import Member
 
 IMPROVEMENT_MIN = 0.01
@@ -12,7 +12,13 @@ FAILED_DROPPED = 10**6  # an evaluation that failed ranks after every infeasible
 def member_rank(m: Member) -> tuple:
     """The model's ranking rule (inner_solver.rank_tuple); the evaluation order breaks ties."""
     return (
-        *rank_tuple(m.feasible, m.objective_min, m.total_time_min, m.dropped, m.ugv_over_mj),
+        *rank_tuple(
+            m.feasible,
+            m.objective_min,
+            m.total_time_min if m.tie_min is None else m.tie_min,
+            m.dropped,
+            m.ugv_over_mj,
+        ),
         m.eval_index,
     )
 
@@ -31,15 +37,18 @@ def improves(new: Member, best: Member | None) -> bool:
 
 
 def member_from_evaluation(ev: dict, agent: str, created_s: float, eval_index: int) -> Member:
+    total = float(ev["total_time_min"])
+    gap = ev.get("gap_min")
     return Member(
         key=ev["key"],
         params=list(ev["params"]),
         feasible=bool(ev["feasible"]),
         objective_min=float(ev["objective_min"]),
-        total_time_min=float(ev["total_time_min"]),
+        total_time_min=total,
         dropped=FAILED_DROPPED if ev.get("failed") else len(ev["dropped"]),
         ugv_over_mj=float(ev.get("ugv_energy_over_mj", 0.0)),
         agent=agent,
         created_s=created_s,
         eval_index=eval_index,
+        tie_min=total if gap is None else tie_break_min(ev.get("objective", "gap"), total, float(gap)),
     )

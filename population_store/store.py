@@ -31,7 +31,13 @@ import time
 from dataclasses import dataclass, field
 
 from population_store.protocol import Job, Member, RunConfig, SubmitItem
-from population_store.ranking import IMPROVEMENT_MIN, improves, member_from_evaluation, sort_members
+from population_store.ranking import (
+    IMPROVEMENT_MIN,
+    improves,
+    member_from_evaluation,
+    member_rank,
+    sort_members,
+)
 
 
 @dataclass
@@ -233,7 +239,9 @@ class MemoryStore:
             self.history.append(entry)
             self._save_history(entry)
             self._save_agent(job.agent)
-        elif self.best_key is None or (not self.best().feasible and self._infeasible_better(member)):
+        elif self.best_key is None or self._ranks_before_best(member):
+            # The best follows the ranking (0.01 min steps), so the result's best is the sorted
+            # population's first; only a gain beyond IMPROVEMENT_MIN counts as progress above.
             self.best_key = key
         self.seq += 1
         self._save_job(job)
@@ -243,8 +251,8 @@ class MemoryStore:
         self._commit()
         return Completion(True, False, member, tuple(sorted(job.waiters)), new_best)
 
-    def _infeasible_better(self, member: Member) -> bool:
-        return sort_members([member, self.best()])[0] is member
+    def _ranks_before_best(self, member: Member) -> bool:
+        return member_rank(member) < member_rank(self.best())
 
     def remove(self, keys: list[str], agent: str | None = None, kind: str = "destroyer") -> list[str]:
         if agent is not None and agent not in self.agents:

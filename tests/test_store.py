@@ -114,6 +114,37 @@ def test_population_sorted_best_tracked_and_remove(make) -> None:
     assert [m.key for m in s.members()] == ["c", "d", "a"] and "b" in s.archive
 
 
+def test_the_best_is_the_populations_first_even_below_the_improvement_step(make) -> None:
+    """9.991 rounds to 9.99, ahead of 10.00: it leads the population and so is the best (the
+    result's), though a gain under 0.01 min is not progress (no history entry, no credit)."""
+    s = make()
+    _evaluate(s, "a", 10.0)
+    _evaluate(s, "b", 9.991)
+    assert s.members()[0].key == "b" and s.best().key == "b"
+    assert [h["key"] for h in s.history] == ["a"] and s.agents["ga-1"].improvements == 1
+    _evaluate(s, "c", 9.994)  # the same 0.01 step: the earlier evaluation keeps its place
+    assert s.members()[0].key == "b" and s.best().key == "b"
+
+
+def test_ties_break_by_t_ugv_under_gap_and_by_gap_under_mission_time(make) -> None:
+    """The model's rule: equal objectives (to 0.01 min) rank the shorter T_UGV first under the
+    gap objective; under mission_time, whose objective is T_UGV, the smaller gap."""
+    s = make()
+    for key, total, gap in [("g-long", 120.0, 5.0), ("g-short", 110.0, 5.0)]:
+        s.submit("ga-1", "ga", [(key, [1.0])])
+        job = s.lease("w", now=1.0)
+        ev = {**_ev(key, 5.0), "total_time_min": total, "gap_min": gap}
+        s.complete(job.job_id, key, ev, now=1.0)
+    assert [m.key for m in s.members()] == ["g-short", "g-long"]
+    t = make()
+    for key, gap in [("m-wide", 9.0), ("m-close", 2.0)]:
+        t.submit("ga-1", "ga", [(key, [1.0])])
+        job = t.lease("w", now=1.0)
+        ev = {**_ev(key, 100.0), "gap_min": gap, "objective": "mission_time"}
+        t.complete(job.job_id, key, ev, now=1.0)
+    assert [m.key for m in t.members()] == ["m-close", "m-wide"] and t.best().key == "m-close"
+
+
 def test_convergence_after_rounds_without_improvement(make) -> None:
     s = make(n=2, rounds=2)
     _evaluate(s, "a", 5.0)
