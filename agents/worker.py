@@ -95,6 +95,8 @@ def evaluate_safely(evaluate: Evaluator, key: str, params: list[float]) -> dict:
     try:
         result = evaluate(key, params)
         EvaluationSummary.model_validate(result)
+        if (result.get("solver") or {}).get("hit_safety_limit"):
+            log.warning("the solve of %s hit the wall-time guard before its budget: it may not repeat", key)
         return result
     except Exception as exc:
         log.exception("evaluation of %s failed", key)

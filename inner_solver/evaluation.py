@@ -64,6 +64,9 @@ class SolverReport(_Model):
     solve_time_s: float
     warm_start_dropped: int | None
     status: str
+    hit_safety_limit: bool = False
+    """The deterministic solve was cut by the wall-time guard, not its budget: this evaluation
+    may not repeat (a budget too large for the machine)."""
 
 
 class Evaluation(_Model):

@@ -105,6 +105,7 @@ def evaluate(
             solve_time_s=time.perf_counter() - t0,
             warm_start_dropped=result.warm_dropped,
             status=result.status,
+            hit_safety_limit=result.hit_safety_limit,
         ),
     )
 

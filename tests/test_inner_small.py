@@ -72,3 +72,18 @@ def test_mission_time_objective() -> None:
     assert ev.objective == "mission_time"
     assert ev.objective_min == pytest.approx(ev.total_time_min)
     assert ev.gap_min == pytest.approx(ev.total_time_min - ev.uav.travel_time_min)
+
+
+def test_a_deterministic_solve_cut_by_the_wall_time_guard_says_so(monkeypatch) -> None:
+    """The guard only stops a runaway budget; when it does, the evaluation may not repeat, and
+    its report says so (the worker logs it) instead of passing for a deterministic result."""
+    from inner_solver import routing
+    from scenarios import load_scenario
+    from scenarios.model import SolverSettings
+    from tests.conftest import FEASIBLE_PLANS
+
+    s = load_scenario("scenario1")
+    assert not evaluate(s, FEASIBLE_PLANS["scenario1"], SolverSettings(budget=10)).solver.hit_safety_limit
+    monkeypatch.setattr(routing, "SAFETY_TIME_LIMIT_S", 0.05)
+    ev = evaluate(s, FEASIBLE_PLANS["scenario1"], SolverSettings(budget=100000))
+    assert ev.solver.hit_safety_limit and ev.solver.solve_time_s < 5
