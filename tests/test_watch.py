@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from population_store.bus import BusOptions, Keys, open_session
-from population_store.protocol import Stats, decode
+from population_store.bus import BusOptions, Keys, open_session, request
+from population_store.protocol import Stats, StopReply, StopRequest, decode
 from tests.helpers import ATEAMS, free_port, start_sleep_run, wait_for
 
 
@@ -20,7 +20,9 @@ def test_watch_once_and_live(tmp_path: Path) -> None:
     run = "itest-watch"
     run_err = tmp_path / "run.err"
     with run_err.open("wb") as err:
-        team = start_sleep_run(endpoint, run, tmp_path, 800, stdout=subprocess.DEVNULL, stderr=err)
+        # A run longer than the test (the test stops it): one that ended on its own budget could
+        # end under a loaded machine before the garbled sample below reached it.
+        team = start_sleep_run(endpoint, run, tmp_path, 100000, stdout=subprocess.DEVNULL, stderr=err)
     session_name = f"watch{free_port()}"
     try:
         with open_session(BusOptions(connect=(endpoint,)), deadline_s=30) as s:
@@ -81,10 +83,12 @@ def test_watch_once_and_live(tmp_path: Path) -> None:
         with open_session(BusOptions(connect=(endpoint,)), deadline_s=30) as s:
             s.put(Keys(run).stats, b"\x93not msgpack of a Stats")  # garbled: said, and survived
             wait_for(lambda: "rejected 1 garbled" in screen(), 30, "the watch to show the rejection")
-        team.wait(120)
-        assert "dropped a stats sample" in run_err.read_text(), "ateams run logs the garbled sample"
+            wait_for(lambda: "dropped a stats sample" in run_err.read_text(), 30, "ateams run to log it")
+            stop = StopRequest(run=run, agent="tester", reason="the test ends the run")
+            assert request(s, Keys(run).stop, stop, StopReply).stopped
+        assert team.wait(120) == 0
         wait_for(lambda: "WATCH-EXIT=0" in screen(), 30, "watch to exit 0 when the run ends")
-        assert "stopped: max_evals" in screen()
+        assert "stopped: the test ends the run" in screen()
     finally:
         subprocess.run(["tmux", "kill-session", "-t", session_name], capture_output=True)
         if team.poll() is None:
