@@ -124,6 +124,12 @@ class MemoryStore:
     def best(self) -> Member | None:
         return self.archive.get(self.best_key) if self.best_key else None
 
+    def last_progress(self) -> Member | None:
+        """The plan of the last entry in the history of the best: progress is a gain of more than
+        IMPROVEMENT_MIN over it, not over the best, which also moves by smaller steps (three
+        gains of 0.005 are progress at the third)."""
+        return self.archive.get(self.history[-1]["key"]) if self.history else None
+
     def members(self) -> list[Member]:
         """The population, sorted best first."""
         return sort_members([self.archive[k] for k in self.population])
@@ -225,7 +231,7 @@ class MemoryStore:
         self.job_of_key.pop(key, None)
         if record_depot_best(member, self.depot_best):
             self.last_improvement_eval = self.evaluated
-        new_best = improves(member, self.best())
+        new_best = improves(member, self.last_progress())
         if new_best:
             self.best_key = key
             self.agents.setdefault(job.agent, AgentStats("unknown")).improvements += 1

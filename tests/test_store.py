@@ -124,6 +124,9 @@ def test_the_best_is_the_populations_first_even_below_the_improvement_step(make)
     assert [h["key"] for h in s.history] == ["a"] and s.agents["ga-1"].improvements == 1
     _evaluate(s, "c", 9.994)  # the same 0.01 step: the earlier evaluation keeps its place
     assert s.members()[0].key == "b" and s.best().key == "b"
+    _evaluate(s, "d", 9.985)  # 0.015 below the last progress (10.0), 0.006 below the best
+    assert s.best().key == "d" and [h["key"] for h in s.history] == ["a", "d"]
+    assert s.agents["ga-1"].improvements == 2
 
 
 def test_ties_break_by_t_ugv_under_gap_and_by_gap_under_mission_time(make) -> None:
