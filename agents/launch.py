@@ -89,11 +89,15 @@ class Launcher:
         self.team, self.log_dir, self.out = team, log_dir, out
         self.specs = process_specs(team)
 
+    def command(self, s: Supervised) -> list[str]:
+        """The command line of a supervised process (an ateams subcommand of this Python)."""
+        return [sys.executable, "-m", "agents.cli.main", *s.args]
+
     def _start(self, s: Supervised) -> None:
         log = open(self.log_dir / f"{s.name}.log", "ab") if self.log_dir else subprocess.DEVNULL  # noqa: SIM115
         try:
             s.proc = subprocess.Popen(
-                [sys.executable, "-m", "agents.cli.main", *s.args],
+                self.command(s),
                 stdout=log,
                 stderr=subprocess.STDOUT,
                 start_new_session=True,
@@ -130,8 +134,11 @@ class Launcher:
                 for s in self.specs:
                     if s.done:
                         continue
-                    if s.proc is None:
-                        if now >= s.next_start:
+                    if s.proc is None:  # waiting out its back-off
+                        if self._run_over():
+                            s.done = True
+                            self._say(f"{s.name} not restarted: the run has stopped")
+                        elif now >= s.next_start:
                             self._start(s)
                         continue
                     code = s.proc.poll()

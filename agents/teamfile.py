@@ -40,7 +40,7 @@ class RunSection(_Section):
     rounds: int = Field(5, ge=1)
     max_evals: int | None = Field(None, ge=1)
     max_minutes: float | None = Field(None, gt=0)
-    seed: int = 0
+    seed: int = Field(0, ge=0)
     time_limit: float | None = Field(None, gt=0)
     budget: int | None = Field(None, ge=1)
 

@@ -70,7 +70,7 @@ def make_evaluator(spec: str, scenario_dict: dict) -> Evaluator:
 
 
 FAILED_RANK = 10**6  # a failed evaluation ranks after every real one
-STOPPED_GRACE_S = 5.0  # after the stop, how long a result is offered to a store that may have gone
+ANSWER_WAIT_S = 5.0  # how long one offer of a result waits for the store's answer
 
 
 def failed_result(key: str, params: list[float], reason: str) -> dict:
@@ -104,24 +104,27 @@ def evaluate_safely(evaluate: Evaluator, key: str, params: list[float]) -> dict:
 
 
 def deliver(
-    session: zenoh.Session, keys: Keys, req: CompleteRequest, stop: threading.Event
+    session: zenoh.Session, keys: Keys, req: CompleteRequest, params: list[float], stop: threading.Event
 ) -> CompleteReply | None:
     """Hand a result to the store until it is acknowledged; None when it cannot be. The store
     may be restarting, so a silence is retried for ten minutes, but not once the run has
     stopped: the store leaves a few seconds after the stop, and a worker that went on offering
     a result finished after that exited with an error ten minutes later and was restarted by
-    ``ateams launch``, again and again. An error reply (the store refused the message, or
-    failed answering it) is logged and the job left to its lease, which puts it back in the
-    queue: the worker goes on."""
+    ``ateams launch``, again and again. A result the store refuses (an error reply) is logged
+    and replaced by a failed result with the store's reason, offered once: a refusal that
+    repeats (a result over the size limit) would otherwise send the job round the queue for
+    ever. If that is refused too, the job is left to its lease and the worker goes on."""
     end = time.monotonic() + 600.0
     delay = 0.05
     while True:
-        patience = STOPPED_GRACE_S if stop.is_set() else 5.0
         try:
-            return request(session, keys.complete, req, CompleteReply, timeout_s=patience)
+            return request(session, keys.complete, req, CompleteReply, timeout_s=ANSWER_WAIT_S)
         except ProtocolError as exc:
             log.error("the store refused the result of job %d (%s): %s", req.job_id, req.key, exc)
-            return CompleteReply(run=req.run, accepted=False)
+            if req.evaluation.get("failed"):
+                return CompleteReply(run=req.run, accepted=False)
+            failed = failed_result(req.key, params, f"the store refused the result: {exc}"[:1000])
+            req = CompleteRequest(**{**req.model_dump(), "evaluation": failed})
         except TimeoutError:
             if stop.is_set():
                 log.warning("run stopped: the result of job %d (%s) was not delivered", req.job_id, req.key)
@@ -175,7 +178,7 @@ def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: 
             req = CompleteRequest(
                 run=run, worker=worker_id, job_id=job.job_id, key=job.key, evaluation=result, lease_next=True
             )
-            ack = deliver(session, keys, req, stop)
+            ack = deliver(session, keys, req, job.params, stop)
             if ack is None:
                 break
             done += 1

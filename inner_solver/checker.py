@@ -61,6 +61,8 @@ def check_route(
     first, last = route[0], route[-1]
     if first.id != start_id or not at(first, depot_xy[start_id]) or abs(first.arrive_min) > EPS_MIN:
         errs.append(f"route does not start at {start_id} at t = 0")
+    if first.depart_min < -EPS_MIN:
+        errs.append(f"route leaves {start_id} at {first.depart_min:.3f}, before t = 0")
     if last.kind != "depot" or last.id != start_id or not at(last, depot_xy[start_id]):
         errs.append(f"route does not end at {start_id}")
     used = 0.0

@@ -148,3 +148,10 @@ def test_a_take_off_after_the_ugv_left_its_stop_is_caught(good) -> None:
     errs = _check(s, ev, broken, t_uav=ev.uav.travel_time_min + late)
     assert any(f"takes off from {route[i].kind}" in e for e in errs), errs
     assert not any("before it could" in e for e in errs), errs
+
+
+def test_a_take_off_before_the_start_is_caught(good) -> None:
+    """The first leg is measured from the start's departure: one before t = 0 gains time."""
+    s, ev = good
+    broken = _edit(ev.uav.route, 0, depart_min=-1.0)
+    assert any("before t = 0" in e for e in _check(s, ev, broken))

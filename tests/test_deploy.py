@@ -6,6 +6,7 @@ import json
 import signal
 import sqlite3
 import subprocess
+import sys
 from pathlib import Path
 
 import zenoh
@@ -233,3 +234,38 @@ def _pids(pattern: str) -> list[int]:
 def _stop_reason(db: sqlite3.Connection) -> str:
     (state,) = db.execute("SELECT v FROM meta WHERE k = 'state'").fetchone()
     return json.loads(state)["stop_reason"] or ""
+
+
+def test_the_launcher_does_not_restart_a_process_once_the_store_has_finished() -> None:
+    """The store exits 0 when the run has stopped; a process that failed before that and waits
+    out its back-off, or fails after it, is not started again against no store: the launcher
+    ends at once. The processes are stand-ins (a sleep that exits 0, an exit 2); the launcher
+    is the real one."""
+    script = """
+import sys, time
+from agents.launch import Launcher, Supervised
+from agents.teamfile import TeamFile
+
+class StandIns(Launcher):
+    def command(self, s):
+        return [sys.executable, "-c", s.args[0]]
+
+team = TeamFile.model_validate({"run": {"id": "x"}, "supervise": {"backoff_s": 30}})
+launcher = StandIns(team)
+launcher.specs = [
+    Supervised("store", ["import time; time.sleep(1.5)"]),
+    Supervised("worker0", ["raise SystemExit(2)"]),
+    Supervised("worker1", ["import time; time.sleep(3); raise SystemExit(3)"]),
+]
+t0 = time.monotonic()
+code = launcher.run(poll_s=0.05)
+print(f"took {time.monotonic() - t0:.1f} s")
+sys.exit(code)
+"""
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    out = r.stdout
+    assert r.returncode == 0, out + r.stderr
+    assert "worker0 exited with 2; restarting in 30 s" in out  # before the store finished
+    assert "store finished" in out and "worker0 not restarted: the run has stopped" in out
+    assert "worker1 exited with 3 after the run stopped; not restarted" in out
+    assert out.count("started worker0") == 1 and float(out.split("took ")[1].split()[0]) < 20, out

@@ -350,3 +350,40 @@ def test_a_result_finished_after_the_store_left_does_not_keep_its_worker(cluster
     assert cluster.procs["store"].wait(30) == 0
     assert a.wait(30) == 0
     assert "was not delivered" in (cluster.root / "a.log").read_text()
+
+
+def test_a_result_the_store_refuses_is_replaced_by_a_failed_one_not_offered_for_ever(
+    cluster: Cluster,
+) -> None:
+    """A stand-in store on the real router refuses every result that has not failed (as the
+    real one refuses a result over its size limit, each time it comes): the worker's delivery
+    offers, once, a failed result carrying the store's reason, which is taken; the job does
+    not go round the queue again."""
+    import threading
+
+    from agents.worker import deliver
+    from population_store.bus import BusOptions, Keys, open_session
+    from population_store.protocol import CompleteReply, CompleteRequest, decode, encode
+
+    keys, seen = Keys("refuser"), []
+
+    def answer(query) -> None:
+        req = decode(query.payload.to_bytes(), CompleteRequest, run="refuser")
+        seen.append(req.evaluation)
+        if req.evaluation.get("failed"):
+            query.reply(query.key_expr, encode(CompleteReply(run="refuser", accepted=True)))
+        else:
+            query.reply_err(b"message of 2000000 bytes exceeds 1048576")
+
+    params = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 1.0]
+    good = {"key": "k", "params": params, "feasible": True, "objective_min": 2.0}
+    good |= {"total_time_min": 90.0, "dropped": []}
+    req = CompleteRequest(run="refuser", worker="w1", job_id=7, key="k", evaluation=good)
+    with open_session(BusOptions(connect=(cluster.endpoint,)), deadline_s=30) as other:
+        _q = other.declare_queryable(keys.complete, answer)
+        ack = deliver(cluster.session, keys, req, params, threading.Event())  # retries until heard
+    assert ack.accepted and len(seen) == 2 and seen[0]["feasible"] is True
+    assert seen[1]["failed"] is True and seen[1]["params"] == params
+    assert (
+        "the store refused the result" in seen[1]["reasons"][0] and "exceeds 1048576" in seen[1]["reasons"][0]
+    )

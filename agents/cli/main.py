@@ -163,6 +163,7 @@ WorkersOpt = Annotated[int, typer.Option(min=1, help="evaluation workers (defaul
 TimeLimitOpt = Annotated[float | None, typer.Option("--time-limit", help="inner solver wall time (s)")]
 BudgetOpt = Annotated[int | None, typer.Option(help="inner solver deterministic budget")]
 MaxEvalsOpt = Annotated[int | None, typer.Option(min=1, help="stop after this many evaluations")]
+SeedOpt = Annotated[int, typer.Option(min=0, help="the search's random seed")]
 MaxMinutesOpt = Annotated[float | None, typer.Option(help="stop after this many minutes")]
 RouterOpt = Annotated[str | None, typer.Option(help="the router's endpoint (default: a free loopback port)")]
 EvaluatorOpt = Annotated[str, typer.Option(help="inner, or sleep:SECONDS (a stand-in for tests)")]
@@ -217,7 +218,7 @@ def store_cmd(
     rounds: Annotated[int, typer.Option(help="rounds without improvement before stopping")] = 5,
     max_evals: MaxEvalsOpt = None,
     max_minutes: MaxMinutesOpt = None,
-    seed: int = 0,
+    seed: SeedOpt = 0,
     time_limit: TimeLimitOpt = None,
     budget: BudgetOpt = None,
     linger_s: Annotated[
@@ -296,7 +297,7 @@ def agent_cmd(
 def run_cmd(
     scenario: ScenarioOpt = "scenario1",
     workers: WorkersOpt = os.cpu_count() or 1,
-    seed: int = 0,
+    seed: SeedOpt = 0,
     max_evals: MaxEvalsOpt = None,
     max_minutes: MaxMinutesOpt = None,
     time_limit: TimeLimitOpt = None,
@@ -392,7 +393,7 @@ def _print_result(result: dict, out: Path) -> None:
 def baseline_cmd(
     scenario: ScenarioOpt = "scenario1",
     workers: WorkersOpt = os.cpu_count() or 1,
-    seed: int = 0,
+    seed: SeedOpt = 0,
     time_limit: TimeLimitOpt = None,
     budget: BudgetOpt = None,
     population_size: int = 30,
