@@ -36,19 +36,23 @@ def improves(new: Member, best: Member | None) -> bool:
     return new.objective_min < best.objective_min - IMPROVEMENT_MIN
 
 
+def tie_of(ev: dict) -> float:
+    """An evaluation's tie-break (inner_solver.tie_break_min); T_UGV when it has no gap."""
+    total, gap = float(ev["total_time_min"]), ev.get("gap_min")
+    return total if gap is None else tie_break_min(ev.get("objective", "gap"), total, float(gap))
+
+
 def member_from_evaluation(ev: dict, agent: str, created_s: float, eval_index: int) -> Member:
-    total = float(ev["total_time_min"])
-    gap = ev.get("gap_min")
     return Member(
         key=ev["key"],
         params=list(ev["params"]),
         feasible=bool(ev["feasible"]),
         objective_min=float(ev["objective_min"]),
-        total_time_min=total,
+        total_time_min=float(ev["total_time_min"]),
         dropped=FAILED_DROPPED if ev.get("failed") else len(ev["dropped"]),
         ugv_over_mj=float(ev.get("ugv_energy_over_mj", 0.0)),
         agent=agent,
         created_s=created_s,
         eval_index=eval_index,
-        tie_min=total if gap is None else tie_break_min(ev.get("objective", "gap"), total, float(gap)),
+        tie_min=tie_of(ev),
     )

@@ -11,6 +11,7 @@ import sqlite3
 from pathlib import Path
 
 from population_store.protocol import Member, RunConfig
+from population_store.ranking import tie_of
 from population_store.store import AgentStats, JobState, MemoryStore, record_depot_best
 
 SCHEMA = """
@@ -101,8 +102,10 @@ class SqliteStore(MemoryStore):
             if job.status != "done":
                 self.job_of_key[job.key] = job.job_id
         for key, member, evaluation in self.db.execute("SELECT key, member, evaluation FROM archive"):
-            self.archive[key] = Member.model_validate_json(member)
-            self.evaluations[key] = json.loads(evaluation)
+            m, ev = Member.model_validate_json(member), json.loads(evaluation)
+            if m.tie_min is None:  # recorded before members kept it: one rule for the whole run
+                m = m.model_copy(update={"tie_min": tie_of(ev)})
+            self.archive[key], self.evaluations[key] = m, ev
             record_depot_best(self.archive[key], self.depot_best)
         self.population = {k for (k,) in self.db.execute("SELECT key FROM population")}
         for agent, kind, asked, imp in self.db.execute("SELECT agent, kind, asked, improvements FROM agents"):

@@ -227,3 +227,27 @@ def test_agents_take_turns_for_the_workers(make) -> None:
     assert keys == ["c0", "g0", "c1", "g1", "c2"]
     s.submit("nm-1", "nm", [("n0", [0.0])])  # a newcomer goes next, then the turns go on
     assert [s.lease("w", now=0.0).key for _ in range(2)] == ["n0", "c3"]
+
+
+def test_members_recorded_without_a_tie_break_get_it_on_resume(tmp_path: Path) -> None:
+    """A run recorded before members kept their tie-break resumes under one rule: each member's
+    is computed again from its stored evaluation (else, under mission_time, the old members
+    would tie by T_UGV and the new ones by the gap)."""
+    import json
+    import sqlite3
+
+    db = tmp_path / "s.db"
+    s = SqliteStore(db, _config(), now=0.0)
+    s.submit("ga-1", "ga", [("old", [1.0])])
+    job = s.lease("w", now=1.0)
+    s.complete(job.job_id, "old", {**_ev("old", 100.0), "gap_min": 3.0, "objective": "mission_time"}, now=1.0)
+    s.close()
+    con = sqlite3.connect(db)
+    (raw,) = con.execute("SELECT member FROM archive WHERE key = 'old'").fetchone()
+    con.execute(
+        "UPDATE archive SET member = ? WHERE key = 'old'", (json.dumps(json.loads(raw) | {"tie_min": None}),)
+    )
+    con.commit()
+    con.close()
+    s = SqliteStore.create_or_open(db, _config())
+    assert s.archive["old"].tie_min == 3.0

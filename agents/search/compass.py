@@ -79,7 +79,8 @@ def _direction(delta: np.ndarray) -> np.ndarray:
 
 def _key(m: Member | None) -> tuple[float, float]:
     """What a poll minimises: the penalised objective, then the UGV's total time (the store's
-    ranking breaks ties of the objective the same way)."""
+    ranking breaks ties the same way under the gap objective; under mission_time the objective
+    is the total time)."""
     return (penalised(m), m.total_time_min if m is not None else 1e9)
 
 
