@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from population_store.bus import BusOptions, Keys, open_session
-from population_store.protocol import ProtocolError, RunConfig, Stats, decode
+from population_store.bus import BusOptions, Keys, open_session, request
+from population_store.protocol import ProtocolError, RunConfig, Stats, StopReply, StopRequest, decode
 from population_store.ranking import sort_members
 from population_store.sqlite_store import SqliteStore
 
@@ -147,12 +147,14 @@ def run_team(
                 team.start(f"worker{i}", ["worker", "--evaluator", evaluator, *bus])
             for kind in agent_kinds:
                 team.start(kind, ["agent", kind, *bus])
+            said: dict[str, float] = {}  # a child that exited -> when it was said
             with Progress(enabled=progress) as show:
                 while not done.wait(0.5):
                     if store.poll() is not None:
                         break
                     if "last" in stats_box:
                         show.update(stats_box["last"])
+                    _say_exits(team, said, out, session, run)
                 if "last" in stats_box:
                     show.update(stats_box["last"], final=True)
             store.wait(30)
@@ -164,6 +166,30 @@ def run_team(
     result = build_result(db, time.monotonic() - started, interrupted)
     (out / "result.json").write_text(json.dumps(result, indent=2) + "\n")
     return result
+
+
+def _say_exits(team: Team, said: dict[str, float], out: Path, session: Any, run: str) -> None:
+    """Say once which child exited before the run's end, with its log. When every worker of
+    ours has and no other worker is online (workers may join from other machines), nobody is
+    left to evaluate: stop the run with the reason (it used to wait for ever, silent)."""
+    for name, p in team.procs:
+        code = p.poll()
+        if code is not None and name not in said and name != "router":
+            said[name] = time.monotonic()
+            log_file = out / f"{name}.log"
+            print(f"{name} exited with code {code} before the run's end: see {log_file}", file=sys.stderr)
+    ours = [name for name, _ in team.procs if name.startswith("worker")]
+    if not ours or not all(w in said for w in ours) or time.monotonic() < said.get("checked", 0.0) + 5:
+        return
+    said["checked"] = time.monotonic()
+    keys = Keys(run)
+    if any(r.ok is not None for r in session.liveliness().get(keys.alive("worker", "*"), timeout=2.0)):
+        return
+    reason = f"every worker exited before the run's end (see {out / 'worker0.log'})"
+    try:
+        request(session, keys.stop, StopRequest(run=run, agent="ateams-run", reason=reason), StopReply)
+    except (TimeoutError, ProtocolError) as exc:
+        log.warning("could not stop the run: %s", exc)
 
 
 def progress_line(st: Stats) -> str:

@@ -71,6 +71,13 @@ class TeamFile(_Section):
     evaluator: str = "inner"
     supervise: SuperviseSection = SuperviseSection()
 
+    @field_validator("evaluator")
+    @classmethod
+    def _evaluator(cls, v: str) -> str:
+        from agents.worker import check_evaluator
+
+        return check_evaluator(v)
+
     @field_validator("workers")
     @classmethod
     def _workers(cls, v: int | str) -> int | str:

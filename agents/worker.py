@@ -30,9 +30,26 @@ log = logging.getLogger("ateams.worker")
 Evaluator = Callable[[str, list[float]], dict]
 
 
+def check_evaluator(spec: str) -> str:
+    """An evaluator spec, or a ValueError saying what one is: checked where it is given (the
+    CLI, a team file), since a worker that fails on it at start leaves a run with nobody to
+    evaluate."""
+    if spec in ("inner", "raise"):
+        return spec
+    if spec.startswith("sleep:"):
+        try:
+            seconds = float(spec.split(":", 1)[1])
+        except ValueError:
+            seconds = -1.0
+        if 0 <= seconds <= 3600:
+            return spec
+    raise ValueError(f"unknown evaluator {spec!r}: use inner or sleep:SECONDS (0-3600)")
+
+
 def make_evaluator(spec: str, scenario_dict: dict) -> Evaluator:
     """``inner`` (the real solver) or ``sleep:SECONDS`` (a stand-in for transport tests:
     it sleeps, then returns a fixed function of the parameters)."""
+    check_evaluator(spec)
     if spec.startswith("sleep:"):
         seconds = float(spec.split(":", 1)[1])
 
@@ -56,8 +73,6 @@ def make_evaluator(spec: str, scenario_dict: dict) -> Evaluator:
             raise RuntimeError("this evaluator always fails")
 
         return broken
-    if spec != "inner":
-        raise ValueError(f"unknown evaluator {spec!r}: use inner or sleep:SECONDS")
     from inner_solver import evaluate  # imported lazily: a sleeping worker stays small
     from scenarios.model import Scenario
 

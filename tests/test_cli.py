@@ -75,6 +75,9 @@ def test_bad_input_one_line_exit_2(args: list[str], needle: str) -> None:
         (["worker", "--run", "a/b"], "run id 'a/b': use 1-64 letters"),
         (["run", "--workers", "0"], "'--workers'"),
         (["run", "--max-evals", "0"], "'--max-evals'"),
+        (["run", "--evaluator", "bogus"], "unknown evaluator 'bogus': use inner or sleep:SECONDS"),
+        (["worker", "--run", "x", "--evaluator", "sleep:-1"], "unknown evaluator 'sleep:-1'"),
+        (["run", "--seed", "-1"], "'--seed'"),
         (["run", "--population-size", "0"], "population_size: Input should be greater than or equal to 2"),
     ],
 )

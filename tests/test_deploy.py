@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import zenoh
 
 from tests.helpers import ATEAMS, free_port, wait_for
@@ -269,3 +270,23 @@ sys.exit(code)
     assert "store finished" in out and "worker0 not restarted: the run has stopped" in out
     assert "worker1 exited with 3 after the run stopped; not restarted" in out
     assert out.count("started worker0") == 1 and float(out.split("took ")[1].split()[0]) < 20, out
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ('evaluator = "nope"\n[run]\nid = "x"\n', "field evaluator: unknown evaluator 'nope'"),
+        ('[run]\nid = "x"\nseed = -1\n', "field run.seed: Input should be greater than or equal to 0"),
+        ('[run]\nid = "a/b"\n', "field run.id: String should match pattern"),
+    ],
+)
+def test_a_bad_team_file_is_one_clear_error(tmp_path: Path, text: str, needle: str) -> None:
+    """Refused when read, before the launcher starts anything (a store that exits on a bad
+    setting was restarted for ever)."""
+    from agents.teamfile import TeamFileError, load_team_file
+
+    p = tmp_path / "team.toml"
+    p.write_text(text)
+    with pytest.raises(TeamFileError, match=r"team\.toml: ") as err:
+        load_team_file(p)
+    assert needle in str(err.value)

@@ -271,3 +271,33 @@ def test_a_router_that_cannot_listen_says_so_and_exits(tmp_path: Path) -> None:
         f"router cannot listen on tcp/127.0.0.1:{port}" in p.stderr and "Address already in use" in p.stderr
     )
     assert "Traceback" not in p.stderr
+
+
+def test_a_run_whose_workers_have_all_died_stops_and_says_why(tmp_path: Path) -> None:
+    """With its one worker killed and no other online, nobody is left to evaluate: `ateams run`
+    says which child exited, with its log, stops the run with the reason and exits (it waited
+    for ever, silent)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    run = "itest-noworkers"
+    args = ["run", "--evaluator", "sleep:0.1", "--workers", "1", "--max-evals", "100000", "--rounds", "1000"]
+    args += ["--population-size", "10", "--listen", endpoint, "--run", run, "--out", str(tmp_path)]
+    team = subprocess.Popen([*ATEAMS, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        pattern = f"worker --evaluator sleep:0.1 --connect {endpoint} --run {run}"
+
+        def worker_pid() -> int | None:
+            out = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True).stdout.split()
+            return int(out[0]) if out else None
+
+        pid = wait_for(worker_pid, 30, "the worker")
+        wait_for(lambda: (tmp_path / "store.sqlite").exists(), 30, "the store")
+        subprocess.run(["kill", "-9", str(pid)], check=True)
+        _, err = team.communicate(timeout=60)
+    finally:
+        if team.poll() is None:
+            team.kill()
+    assert team.returncode == 0, err
+    assert f"worker0 exited with code -9 before the run's end: see {tmp_path / 'worker0.log'}" in err
+    result = json.loads((tmp_path / "result.json").read_text())
+    assert result["stop_reason"].startswith("every worker exited before the run's end"), result["stop_reason"]
+    assert _leftovers(run) == []

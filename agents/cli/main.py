@@ -166,7 +166,20 @@ MaxEvalsOpt = Annotated[int | None, typer.Option(min=1, help="stop after this ma
 SeedOpt = Annotated[int, typer.Option(min=0, help="the search's random seed")]
 MaxMinutesOpt = Annotated[float | None, typer.Option(help="stop after this many minutes")]
 RouterOpt = Annotated[str | None, typer.Option(help="the router's endpoint (default: a free loopback port)")]
-EvaluatorOpt = Annotated[str, typer.Option(help="inner, or sleep:SECONDS (a stand-in for tests)")]
+
+
+def _evaluator(value: str) -> str:
+    from agents.worker import check_evaluator
+
+    try:
+        return check_evaluator(value)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
+
+
+EvaluatorOpt = Annotated[
+    str, typer.Option(callback=_evaluator, help="inner, or sleep:SECONDS (a stand-in for tests)")
+]
 
 
 def _bus(connect: list[str], listen: list[str], config: Path | None) -> BusOptions:
