@@ -67,6 +67,17 @@ class SqliteStore(MemoryStore):
             db.close()
         return RunConfig.model_validate_json(row[0]) if row else None
 
+    @staticmethod
+    def read_agent_kinds(path: str | Path) -> set[str]:
+        """The kinds of agent a recorded run has had (``baseline`` for the GA baseline's run)."""
+        db = sqlite3.connect(str(path))
+        try:
+            return {k for (k,) in db.execute("SELECT kind FROM agents")}
+        except sqlite3.DatabaseError:
+            return set()
+        finally:
+            db.close()
+
     @classmethod
     def _load(cls, path: str | Path, config: RunConfig) -> SqliteStore:
         self = cls.__new__(cls)

@@ -136,6 +136,43 @@ def test_run_refuses_to_overwrite_a_recorded_run(tmp_path: Path) -> None:
     assert SqliteStore.read_config(tmp_path / "store.sqlite").run == "old"
 
 
+def test_resume_refuses_a_baseline_run_and_says_what_it_ignores(tmp_path: Path) -> None:
+    """A baseline's run resumed as an A-Team (with its million rounds) never converged: refused.
+    An A-Team run resumes with its recorded settings, and the options given anyway are named."""
+    from population_store.protocol import RunConfig
+    from population_store.sqlite_store import SqliteStore
+    from scenarios import load_scenario
+
+    base, team = tmp_path / "base", tmp_path / "team"
+    for out, kind, cfg in (
+        (base, "baseline", RunConfig(run="b", scenario={"name": "x"}, rounds=10**6)),
+        (team, "ga", RunConfig(run="t", scenario=load_scenario("scenario1").model_dump(), max_evals=1)),
+    ):
+        out.mkdir()
+        s = SqliteStore(out / "store.sqlite", cfg)
+        s.submit(f"{kind}-1", kind, [])
+        s.close()
+    r = run("run", "--resume", "--out", str(base))
+    assert (
+        r.returncode == 2 and "holds a GA baseline run (ateams baseline), which does not resume" in r.stderr
+    )
+    r = run(
+        "run",
+        "--resume",
+        "--out",
+        str(team),
+        "--seed",
+        "9",
+        "--population-size",
+        "10",
+        "--evaluator",
+        "sleep:0",
+    )
+    assert r.returncode == 0, r.stderr
+    assert "--resume keeps the recorded run's settings; ignored: --seed, --population-size" in r.stderr
+    assert json.loads((team / "result.json").read_text())["run"] == "t"
+
+
 def test_baseline_runs_its_generations_and_writes_the_same_result(tmp_path: Path) -> None:
     out = tmp_path / "b"
     r = run(

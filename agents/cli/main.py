@@ -305,9 +305,23 @@ def agent_cmd(
     raise typer.Exit(run_agent(_bus(connect, listen, config), run, kind, seed=seed))
 
 
+_RUN_SETTINGS = (
+    "scenario",
+    "seed",
+    "max_evals",
+    "max_minutes",
+    "time_limit",
+    "budget",
+    "population_size",
+    "rounds",
+    "run",
+)
+
+
 @app.command("run")
 @one_line_errors
 def run_cmd(
+    ctx: typer.Context,
     scenario: ScenarioOpt = "scenario1",
     workers: WorkersOpt = os.cpu_count() or 1,
     seed: SeedOpt = 0,
@@ -348,6 +362,20 @@ def run_cmd(
         recorded = SqliteStore.read_config(out / "store.sqlite") if (out / "store.sqlite").exists() else None
         if recorded is None:
             raise fail(f"--resume: no run recorded in {out / 'store.sqlite'}")
+        if "baseline" in SqliteStore.read_agent_kinds(out / "store.sqlite"):
+            raise fail(
+                f"--resume: {out / 'store.sqlite'} holds a GA baseline run (ateams baseline), "
+                "which does not resume; start an A-Team run in another --out"
+            )
+        ignored = [
+            f"--{name.replace('_', '-')}"
+            for name in _RUN_SETTINGS
+            if getattr(ctx.get_parameter_source(name), "name", None) == "COMMANDLINE"
+        ]
+        if ignored:
+            print(
+                f"--resume keeps the recorded run's settings; ignored: {', '.join(ignored)}", file=sys.stderr
+            )
         cfg = recorded
     else:
         if (out / "store.sqlite").exists():
