@@ -89,6 +89,20 @@ def test_bad_run_settings_are_refused_before_anything_starts(args: list[str], ne
     assert needle in " ".join(r.stderr.replace("│", " ").split())
 
 
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["evaluate", "--params", PLAN, "--budget", "5", "--json", "/nonexistent/dir/x.json"],
+        ["evaluate", "--params", PLAN, "--budget", "5", "--plot", "/nonexistent/dir/x.png"],
+        ["run", "--max-evals", "5", "--out", "/proc/nope"],
+    ],
+)
+def test_an_output_that_cannot_be_written_is_one_line(args: list[str]) -> None:
+    r = run(*args)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip().splitlines() == [f"ateams: error: {args[-1]}: No such file or directory"]
+
+
 def test_bad_scenario_file_one_line(tmp_path: Path) -> None:
     p = tmp_path / "bad.toml"
     p.write_text('name = "x"\n[roads]\nhome = [[0, 0]]\n')

@@ -36,5 +36,9 @@ def one_line_errors(fn: Callable[P, R]) -> Callable[P, R]:
             raise fail(describe_validation_error(exc)) from None
         except ConnectionError as exc:  # no router to reach, or the one started has exited
             raise fail(str(exc)) from None
+        except OSError as exc:  # a file that cannot be read or written (an --out, --json, --plot)
+            if exc.filename is None:
+                raise
+            raise fail(f"{exc.filename}: {exc.strerror or exc}") from None
 
     return wrapper
