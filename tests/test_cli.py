@@ -210,3 +210,11 @@ def test_baseline_runs_its_generations_and_writes_the_same_result(tmp_path: Path
     (agent,) = result["agents"].values()
     assert agent["evaluations_asked"] == 18 and result["evaluations"] <= 18
     assert result["history"] and result["population"] and result["scenario"]["name"] == "scenario1"
+
+
+def test_report_on_a_file_that_is_not_a_result_says_so(tmp_path: Path) -> None:
+    for name, data in (("bin.json", b"\xf8\x00\x01"), ("text.json", b"nope"), ("other.json", b'{"a": 1}')):
+        (tmp_path / name).write_bytes(data)
+        r = run("report", str(tmp_path / name))
+        assert r.returncode == 2 and "Traceback" not in r.stderr
+        assert f"{tmp_path / name}: not a result.json of ateams run" in r.stderr

@@ -76,7 +76,11 @@ def test_run_finishes_with_a_feasible_sorted_result(solver_run) -> None:
     assert pop and [member_rank(m) for m in pop] == sorted(member_rank(m) for m in pop)
     assert {a["kind"] for a in result["agents"].values()} >= {"constructor", "ga", "nm"}
     assert sum(a["evaluations_asked"] for a in result["agents"].values()) >= result["evaluations"]
-    assert result["history"] and result["history"][-1]["objective_min"] == result["best"]["objective_min"]
+    # The best follows the ranking; the history records gains over 0.01 min, so it may lag by less.
+    assert (
+        result["history"]
+        and 0 <= result["history"][-1]["objective_min"] - result["best"]["objective_min"] <= 0.01
+    )
     assert result["scenario"]["name"] == "scenario3"
 
 
@@ -88,6 +92,20 @@ def test_every_archived_plan_was_evaluated_exactly_once(solver_run) -> None:
     assert len(keys) == len(set(keys)) == len(done)
     assert sorted(k for k, _ in done) == sorted(keys)
     assert all(attempt == 1 for _, attempt in done)  # no fault here: each job ran once
+
+
+def test_a_report_from_the_stores_database_matches_the_runs_result(solver_run, tmp_path: Path) -> None:
+    """A run started with ``ateams store`` has only its database: ``ateams report`` on it writes
+    the result.json ``ateams run`` would have (the same best and population) and the report."""
+    out, _, _ = solver_run
+    r = subprocess.run(
+        [*ATEAMS, "report", str(out / "store.sqlite"), "--out", str(tmp_path)], capture_output=True, text=True
+    )
+    assert r.returncode == 0, r.stderr
+    ran, rebuilt = (json.loads(p.read_text()) for p in (out / "result.json", tmp_path / "result.json"))
+    assert rebuilt["best"] == ran["best"] and rebuilt["population"] == ran["population"]
+    assert rebuilt["wall_time_s"] == rebuilt["last_evaluation_s"] > 0
+    assert all((tmp_path / f).exists() for f in ("report.md", "route.png", "phases.png", "convergence.png"))
 
 
 def test_no_process_is_left_behind(solver_run) -> None:

@@ -549,19 +549,40 @@ def certs_cmd(
 
 @app.command("report")
 def report_cmd(
-    result: Annotated[Path, typer.Argument(help="a result.json of ateams run")],
+    result: Annotated[
+        Path, typer.Argument(help="a result.json of ateams run or baseline, or a store's database")
+    ],
     out: Annotated[Path | None, typer.Option(help="where to write (default: beside the result)")] = None,
 ) -> None:
     """Write report.md (the paper's Table III) and route.png, phases.png, convergence.png.
 
+    Given a store's database (a run started with ateams store, even one still going), it first
+    writes the run's result.json from it.
+
     Example: ateams report out/result.json --out out/report
+
+    Example: ateams report /var/lib/ateams/demo.sqlite --out demo-report
     """
     from agents.cli.report import write_report
 
     if not result.exists():
         raise fail(f"{result} does not exist")
+    files = []
+    with result.open("rb") as f:
+        is_db = f.read(16) == b"SQLite format 3\x00"
+    if is_db:
+        from agents.run import build_result
+
+        if SqliteStore.read_config(result) is None:
+            raise fail(f"{result}: a database without a run")
+        recorded = build_result(result, wall_time_s=0.0)
+        recorded["wall_time_s"] = recorded["last_evaluation_s"]  # the store does not know the end
+        (out or result.parent).mkdir(parents=True, exist_ok=True)
+        result = (out or result.parent) / "result.json"
+        result.write_text(json.dumps(recorded, indent=2) + "\n")
+        files.append(result)
     try:
-        files = write_report(result, out or result.parent)
+        files += write_report(result, out or result.parent)
     except (ValueError, KeyError) as exc:
         raise fail(str(exc)) from None
     for f in files:

@@ -5,8 +5,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from pydantic import ValidationError
+
 from agents.cli.plots import convergence_figure, phases_figure, route_figure, save
 from inner_solver.evaluation import Evaluation
+from scenarios.loader import describe_validation_error
 from scenarios.model import Scenario
 
 
@@ -34,15 +37,25 @@ def table_iii(ev: Evaluation) -> list[str]:
 
 def write_report(result_path: Path, out: Path) -> list[Path]:
     """report.md, route.png, phases.png and convergence.png from a result.json."""
-    result = json.loads(result_path.read_text())
+    try:
+        result = json.loads(result_path.read_text())
+    except ValueError as exc:  # not UTF-8, not JSON
+        raise ValueError(f"{result_path}: not a result.json of ateams run ({exc})") from None
+    if not isinstance(result, dict) or "best" not in result or "scenario" not in result:
+        raise ValueError(f"{result_path}: not a result.json of ateams run (no 'best' and 'scenario')")
     if not result.get("best"):
         raise ValueError(f"{result_path}: the run has no evaluated plan to report")
     if result["best"].get("stand_in") or result["best"].get("failed"):
         raise ValueError(
             f"{result_path}: no real evaluation (stand-in evaluator or failed), no route to draw"
         )
-    scenario = Scenario.model_validate(result["scenario"])
-    ev = Evaluation.model_validate(result["best"])
+    try:
+        scenario = Scenario.model_validate(result["scenario"])
+        ev = Evaluation.model_validate(result["best"])
+    except ValidationError as exc:
+        raise ValueError(
+            f"{result_path}: not a result.json of ateams run ({describe_validation_error(exc)})"
+        ) from None
     out.mkdir(parents=True, exist_ok=True)
     files = [
         save(route_figure(scenario, ev), out / "route.png"),
