@@ -43,6 +43,7 @@ def test_watch_once_and_live(tmp_path: Path) -> None:
         assert "│  1 │" in out  # the first population row
         for role in ("store", "worker", "constructor", "ga", "nm", "compass", "destroyer"):
             assert role in out
+        assert " watch       │     1 │" in out, out  # itself, once (its own token came twice)
         watch_cmd = " ".join([*ATEAMS, "watch", "--connect", endpoint, "--run", run])
         subprocess.run(
             [

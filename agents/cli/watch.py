@@ -7,6 +7,7 @@ population updates, stats and liveliness as they come.
 from __future__ import annotations
 
 import contextlib
+import sys
 import threading
 import time
 import uuid
@@ -32,6 +33,7 @@ from population_store.ranking import sort_members
 
 ROLES = ("store", "worker", *AGENT_KINDS)
 FINAL_SNAPSHOT_S = 2.0  # s: the last snapshot's deadline once the run has stopped
+SNAPSHOT_WAIT_S = 30.0  # s: how long the first snapshot waits for the run's store
 
 
 class Watcher:
@@ -55,9 +57,18 @@ class Watcher:
         # Online as a watcher: at the run's end the store lingers until every process of the
         # run, this one included, has gone, so the last snapshot below finds it still serving.
         self._token = session.liveliness().declare_token(self.keys.alive("watch", uuid.uuid4().hex[:8]))
-        self.snapshot()
+        try:
+            self.snapshot(deadline_s=2.0)
+        except TimeoutError:
+            print(
+                f"no store of run {run!r} answers yet: waiting up to {SNAPSHOT_WAIT_S:.0f} s "
+                "(is the run id right? ateams run prints it at start)",
+                file=sys.stderr,
+                flush=True,
+            )
+            self.snapshot(deadline_s=SNAPSHOT_WAIT_S)
 
-    def snapshot(self, deadline_s: float = 30.0) -> None:
+    def snapshot(self, deadline_s: float = SNAPSHOT_WAIT_S) -> None:
         snap = request_retry(
             self.session,
             self.keys.population,
@@ -108,8 +119,9 @@ class Watcher:
         out: dict[str, list[str]] = {r: [] for r in ROLES}
         for reply in self.session.liveliness().get(self.keys.alive_all, timeout=2.0):
             if reply.ok is not None:
-                parts = str(reply.ok.key_expr).split("/")
-                out.setdefault(parts[-2], []).append(parts[-1])
+                role, ident = str(reply.ok.key_expr).split("/")[-2:]
+                if ident not in out.setdefault(role, []):  # this session's own token came twice
+                    out[role].append(ident)
         return out
 
     def render(self, online: dict[str, list[str]], rows: int = 15) -> Group:
