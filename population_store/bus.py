@@ -7,6 +7,7 @@ Loopback and no multicast scouting by default; sessions are always opened with
 from __future__ import annotations
 
 import json
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -22,6 +23,24 @@ M = TypeVar("M", bound=BaseModel)
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 
 
+ENDPOINT = re.compile(r"(tcp|udp|tls|quic|ws|unixsock-stream|unixpipe|serial)/\S+")
+
+
+class BusConfigError(ConnectionError):
+    """A bad bus setting (a missing config file, a malformed endpoint): a ConnectionError, so
+    that every command that says why it cannot connect says this too."""
+
+
+def zenoh_reason(exc: BaseException) -> str:
+    """A zenoh error in one line, without the Rust source location it ends with; a json5 parse
+    error (a caret drawing over several lines) as its line, column and what was expected."""
+    lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()] or [type(exc).__name__]
+    at = re.match(r"-->\s*(\d+):(\d+)", lines[0])
+    expected = next((ln[2:] for ln in lines if ln.startswith("= ")), None)
+    reason = f"line {at[1]}, column {at[2]}: {expected}" if at and expected else lines[0]
+    return re.sub(r"\s+at /\S+\.rs:\d+\.?$", "", reason)
+
+
 @dataclass(frozen=True)
 class BusOptions:
     """The zenoh flags shared by every command."""
@@ -32,7 +51,18 @@ class BusOptions:
     mode: str = "client"
 
     def config(self) -> zenoh.Config:
-        conf = zenoh.Config.from_file(str(self.config_file)) if self.config_file else zenoh.Config()
+        """The zenoh config; a BusConfigError names a missing or malformed file or endpoint."""
+        for ep in (*self.connect, *self.listen):
+            if not ENDPOINT.fullmatch(ep):
+                raise BusConfigError(
+                    f"endpoint {ep!r}: expected PROTOCOL/ADDRESS:PORT, e.g. {DEFAULT_ROUTER}"
+                )
+        if self.config_file and not Path(self.config_file).is_file():
+            raise BusConfigError(f"zenoh config {self.config_file} does not exist")
+        try:
+            conf = zenoh.Config.from_file(str(self.config_file)) if self.config_file else zenoh.Config()
+        except zenoh.ZError as exc:
+            raise BusConfigError(f"zenoh config {self.config_file}: {zenoh_reason(exc)}") from None
         conf.insert_json5("mode", json.dumps(self.mode))
         conf.insert_json5("scouting/multicast/enabled", "false")
         if self.connect:
@@ -55,18 +85,30 @@ def open_session(
     """Open a session, retrying until the router answers or the deadline passes; ``gone``, if
     given, says why there is no point in waiting (the router it started has exited)."""
     end = time.monotonic() + deadline_s
+    config = opts.config()
     while True:
         try:
-            return zenoh.open(opts.config())
+            return zenoh.open(config)
         except zenoh.ZError as exc:
             why = gone() if gone is not None else None
             if why:
                 raise ConnectionError(why) from None
             if time.monotonic() >= end:
                 if opts.mode == "router":
-                    raise ConnectionError(str(exc)) from None
-                raise ConnectionError(f"cannot reach a zenoh router at {list(opts.connect)}: {exc}") from None
+                    raise ConnectionError(zenoh_reason(exc)) from None
+                where = (
+                    str(list(opts.connect))
+                    if opts.connect
+                    else f"the endpoints of {opts.config_file} (a TLS router also refuses a wrong "
+                    "certificate, user or password)"
+                    if opts.config_file
+                    else str([DEFAULT_ROUTER])
+                )
+                raise ConnectionError(
+                    f"cannot reach a zenoh router at {where}: {zenoh_reason(exc)}"
+                ) from None
             time.sleep(0.2)
+            config = opts.config()  # a zenoh Config is consumed by open
 
 
 class Keys:

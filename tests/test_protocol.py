@@ -140,3 +140,21 @@ def test_run_settings_out_of_range_are_refused(field: str, value: float) -> None
     with pytest.raises(ValidationError, match=field):
         RunConfig(run="r1", scenario={}, **{field: value})
     assert RunConfig(run="r1", scenario={}).population_size == 30
+
+
+def test_bus_settings_are_checked_before_connecting(tmp_path) -> None:
+    """A missing or malformed zenoh config file and a malformed endpoint are said with what is
+    wrong, at once (they were retried as unreachable routers, then shown as Rust errors)."""
+    from population_store.bus import BusConfigError, BusOptions
+
+    with pytest.raises(BusConfigError, match="endpoint 'garbage': expected PROTOCOL/ADDRESS:PORT"):
+        BusOptions(connect=("garbage",)).config()
+    with pytest.raises(BusConfigError, match="does not exist"):
+        BusOptions(config_file=tmp_path / "none.json5").config()
+    bad = tmp_path / "bad.json5"
+    bad.write_text('{ mode: "client", connect: { endpoints: [ "tcp/127.0.0.1:7999" \n')
+    with pytest.raises(BusConfigError) as err:
+        BusOptions(config_file=bad).config()
+    msg = str(err.value)
+    assert msg.startswith(f"zenoh config {bad}: line 1, column ") and "\n" not in msg and ".rs:" not in msg
+    assert BusOptions(connect=("tcp/127.0.0.1:7447",), listen=("tls/localhost:7448",)).config()

@@ -284,6 +284,7 @@ def worker_cmd(
 
 
 @app.command("agent")
+@one_line_errors
 def agent_cmd(
     kind: Annotated[str, typer.Argument(help="constructor, ga, nm, compass or destroyer")],
     run: RunOpt,
