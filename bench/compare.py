@@ -393,7 +393,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--population", type=int, default=30)
     ap.add_argument("--generations", type=int, default=11)
     ap.add_argument("--inner-budget", type=int, default=30, help="the inner solver's deterministic budget")
-    ap.add_argument("--out", type=Path, default=Path("bench/results"))
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="default: bench/results (committed), bench/results/quick with --quick (not tracked)",
+    )
     ap.add_argument(
         "--redraw", action="store_true", help="only draw the pictures again from the JSON in --out"
     )
@@ -409,6 +414,8 @@ def main(argv: list[str] | None = None) -> int:
         help="only the re-solved view, from the JSON in --out, into compare_resolved.md",
     )
     args = ap.parse_args(argv)
+    if args.out is None:  # a quick look does not overwrite files of the repository
+        args.out = Path("bench/results/quick" if args.quick else "bench/results")
     methods = [m for m in METHODS if m in args.methods]
     if {"cmaes", "tpe"} & set(methods) and "baseline" not in methods:
         ap.error("--methods: cmaes and tpe get the GA's evaluations as their budget; add baseline")
