@@ -11,8 +11,8 @@ Run: ``python scenarios/data/regenerate.py ../shared/data``
 
 from __future__ import annotations
 
+import argparse
 import csv
-import sys
 from pathlib import Path
 
 RANGES = {
@@ -49,12 +49,29 @@ def render(name: str, csv_path: Path) -> str:
     return "".join(out)
 
 
-def main(shared_data: str) -> None:
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument(
+        "shared_data",
+        nargs="?",
+        type=Path,
+        default=Path("../shared/data"),
+        help="the folder of scenario{1,2,3}_road_points.csv (default: ../shared/data)",
+    )
+    args = ap.parse_args(argv)
     here = Path(__file__).parent
+    missing = [n for n in RANGES if not (args.shared_data / f"{n}_road_points.csv").is_file()]
+    if missing:
+        ap.error(
+            f"{args.shared_data}: no {missing[0]}_road_points.csv "
+            "(the design's data folder, beside the repository, not in it)"
+        )
     for name in RANGES:
-        text = render(name, Path(shared_data) / f"{name}_road_points.csv")
+        text = render(name, args.shared_data / f"{name}_road_points.csv")
         (here / f"{name}.toml").write_text(text)
+        print(f"wrote {here / f'{name}.toml'}")
+    return 0
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "../shared/data")
+    raise SystemExit(main())
