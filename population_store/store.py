@@ -180,6 +180,10 @@ class MemoryStore:
         queued = [j for j in self.jobs.values() if j.status == "queued"]  # in submission order
         if not queued:
             return None
+        if self.config.max_evals is not None:
+            in_flight = sum(1 for j in self.jobs.values() if j.status == "leased")
+            if self.evaluated + in_flight >= self.config.max_evals:
+                return None  # the budget is out once these are in: a run ends at max_evals, not past it
         # max() keeps the first of equals: the oldest among the jobs of equal rank
         job = max(queued, key=lambda j: (j.priority, -self.served.get(j.agent, -1)))
         self.served[job.agent] = self.leases

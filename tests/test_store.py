@@ -188,6 +188,24 @@ def test_limits(make) -> None:
     assert t.check_stop(now=1.0).startswith("max_evals")
 
 
+def test_no_job_is_leased_past_the_evaluation_budget(make) -> None:
+    """With 2 evaluations left, two leases are the budget: a run ends at max_evals, not at
+    max_evals plus what was in flight when it was reached. A lease that runs out frees its
+    share again (its late result would be a duplicate)."""
+    s = make(max_evals=3, lease_s=10.0)
+    s.submit("a", "ga", [(f"k{i}", [float(i)]) for i in range(5)])
+    _ = s.lease("w1", now=0.0)
+    s.complete(1, "k0", _ev("k0", 5.0), now=0.0)
+    j2, j3 = s.lease("w1", now=0.0), s.lease("w2", now=0.0)
+    assert j2 is not None and j3 is not None and s.lease("w3", now=0.0) is None
+    s.complete(j2.job_id, j2.key, _ev(j2.key, 4.0), now=1.0)
+    assert s.lease("w3", now=1.0) is None  # 2 evaluated + 1 in flight
+    again = s.lease("w3", now=20.0)  # j3's lease ran out: its share is free
+    assert again is not None and again.key == j3.key
+    s.complete(again.job_id, again.key, _ev(again.key, 3.0), now=21.0)
+    assert s.check_stop(now=21.0) == "max_evals: 3 evaluations" and s.evaluated == 3
+
+
 def test_sqlite_resumes_the_run(tmp_path: Path) -> None:
     db = tmp_path / "run.db"
     s = SqliteStore(db, _config(), now=0.0)
