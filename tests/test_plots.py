@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import subprocess
 from pathlib import Path
@@ -124,3 +125,41 @@ def test_report_and_plot_commands(tmp_path: Path, plan) -> None:
     assert r.returncode == 0 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     missing = subprocess.run([*ATEAMS, "report", str(tmp_path / "nope.json")], capture_output=True, text=True)
     assert missing.returncode == 2 and "does not exist" in missing.stderr
+
+
+YARD = """
+name = "yard"
+[roads]
+home = [[0.0, 0.0], [1.0, 0.0]]
+b1 = [[3.0, 0.0], [5.0, 0.0]]
+b2 = [[1.0, -2.0]]
+[stop1]
+branch = "b1"
+orders = [0, 1]
+[stop2]
+branch = "b2"
+orders = [0, 0]
+[[targets]]
+id = "tower"
+x_km = 4.0
+y_km = 2.0
+"""
+
+
+def test_a_ride_is_drawn_along_the_ugvs_way_through_the_stops_between(tmp_path: Path) -> None:
+    """The README's yard: the UAV lands at stop 1 and rides home; the UGV goes by stop 2 (at
+    the end of b2), so the ride's line must pass there, not along the home road straight."""
+    p = tmp_path / "yard.toml"
+    p.write_text(YARD)
+    s = load_scenario(p)
+    ev = evaluate(s, [4, 0, 1, -2, 10, 10, 1])
+    rides = [(a.kind, b.kind) for a, b in itertools.pairwise(ev.uav.route) if b.rode]
+    assert ("stop1", "depot") in rides, ev.uav.route
+    fig = route_figure(s, ev)
+    (ride,) = [ln for ax in fig.axes for ln in ax.lines if ln.get_gid() == "leg:ride"]
+    xy = list(zip(*ride.get_data(), strict=True))
+    stop2 = (ev.ugv.stops[1].x_km, ev.ugv.stops[1].y_km)
+    assert any(abs(x - stop2[0]) < 1e-9 and abs(y - stop2[1]) < 1e-9 for x, y in xy), xy
+    texts = [t.get_text() for ax in fig.axes for t in ax.texts]
+    assert "Depot 1 (start, end)" in texts and "Depot 3" in texts
+    plt.close(fig)

@@ -11,6 +11,7 @@ matplotlib.use("Agg")
 import itertools
 
 import matplotlib.pyplot as plt
+import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
@@ -23,6 +24,7 @@ UGV_COLOUR = "tab:blue"
 UAV_COLOUR = "tab:orange"
 DROPPED_COLOUR = "tab:red"
 RIDE_COLOUR = "navy"
+LABEL_BOX = {"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.75}
 AGENT_COLOURS = {
     "constructor": "tab:green",
     "ga": "tab:purple",
@@ -52,7 +54,17 @@ def draw_map(
             zorder=5,
             gid=f"depot:{d}",
         )
-        ax.annotate(f"Depot {d}", (x, y), textcoords="offset points", xytext=(6, 6), fontsize=8)
+        start = d == int(ev.params[6])
+        ax.annotate(
+            f"Depot {d} (start, end)" if start else f"Depot {d}",
+            (x, y),
+            textcoords="offset points",
+            xytext=(6, 6),
+            fontsize=8,
+            fontweight="bold" if start else "normal",
+            zorder=8,
+            bbox=LABEL_BOX,
+        )
     ugv_ids, dropped = set(ev.ugv.targets), set(ev.dropped)
     for t in scenario_targets(scenario):
         who = "ugv" if t.id in ugv_ids else "dropped" if t.id in dropped else "uav"
@@ -76,6 +88,8 @@ def draw_map(
             xytext=(8, -22) if i == 1 else (-70, 8),
             fontsize=8,
             color=UGV_COLOUR,
+            zorder=8,  # above the UGV's band, on a box: the band hid the label's first letters
+            bbox=LABEL_BOX,
         )
     route = ev.uav.route
     radius = scenario.uav.range_km / 2
@@ -93,8 +107,8 @@ def draw_map(
         t = leaves.get(src, a.depart_min) if b.rode else a.depart_min
         if not t_from_min <= t < t_to_min:
             continue
-        if b.rode:  # along the road, as the UGV drives
-            xy = net.path_xy(places[src], places["end" if b is route[-1] else b.kind])
+        if b.rode:  # along the road, as the UGV drives: through the stops between
+            xy = _ride_xy(scenario, places, src, "end" if b is route[-1] else b.kind)
             ax.plot(xy[:, 0], xy[:, 1], color=RIDE_COLOUR, ls="--", lw=2.2, zorder=4.5, gid="leg:ride")
         else:
             ax.plot([a.x_km, b.x_km], [a.y_km, b.y_km], color=UAV_COLOUR, lw=1.6, zorder=3, gid="leg:fly")
@@ -118,6 +132,18 @@ def draw_map(
     ax.set_xlabel("x (km)")
     ax.set_ylabel("y (km)")
     ax.grid(alpha=0.3)
+
+
+ITINERARY = ("start", "stop1", "stop2", "end")
+
+
+def _ride_xy(scenario: Scenario, places: dict[str, RoadPos], src: str, dst: str) -> np.ndarray:
+    """A ride's path: the UGV's from ``src`` to ``dst`` through the stops between (a ride from
+    stop 1 home goes by stop 2, where the UGV waits)."""
+    net = scenario.network
+    i, j = ITINERARY.index(src), ITINERARY.index(dst)
+    legs = [net.path_xy(places[a], places[b]) for a, b in itertools.pairwise(ITINERARY[i : j + 1])]
+    return np.vstack(legs)
 
 
 def _road_places(scenario: Scenario, ev: Evaluation) -> dict[str, RoadPos]:
