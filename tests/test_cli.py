@@ -86,7 +86,8 @@ def test_bad_run_settings_are_refused_before_anything_starts(args: list[str], ne
     at the prompt (exit 2, no traceback) rather than by the store after the processes started."""
     r = run(*args)
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert needle in " ".join(r.stderr.replace("│", " ").split())
+    (line,) = r.stderr.strip().splitlines()  # one line, not a framed box
+    assert line.startswith("ateams: error: ") and needle in line
 
 
 @pytest.mark.parametrize(

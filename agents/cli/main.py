@@ -591,7 +591,24 @@ def report_cmd(
 
 
 def main() -> None:
-    app()
+    """The ``ateams`` command. A usage error (a bad option value, an unknown option) is one
+    line on stderr with exit 2, like every other bad input, instead of a framed box."""
+    try:
+        code = app(standalone_mode=False)
+    except Exception as exc:
+        show, exit_code = getattr(exc, "format_message", None), getattr(exc, "exit_code", None)
+        if show is None or not isinstance(exit_code, int):  # not a usage error of the parser
+            raise
+        if type(exc).__name__ == "NoArgsIsHelpError":  # ``ateams`` alone: its help, as it was
+            exc.show()
+        else:
+            ctx = getattr(exc, "ctx", None)
+            where = f"ateams {ctx.command_path.removeprefix('ateams').strip()}".strip() if ctx else "ateams"
+            print(f"ateams: error: {show()} (see {where} --help)", file=sys.stderr)
+        sys.exit(exit_code)
+    except KeyboardInterrupt:
+        sys.exit(130)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":
