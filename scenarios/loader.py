@@ -61,11 +61,17 @@ def parse_scenario(data: bytes, suffix: str, label: str) -> Scenario:
 
 def describe_validation_error(exc: ValidationError) -> str:
     """One line: the field path, what is wrong, and the value given."""
-    err = exc.errors()[0]
+    errors = exc.errors()
+    missing = [".".join(str(p) for p in e["loc"]) for e in errors if e["type"] == "missing"]
+    if len(missing) > 1 and len(missing) == len(errors):  # say them all: the input is not one of them
+        return f"fields required: {', '.join(missing)}"
+    err = errors[0]
     loc = ".".join(str(p) for p in err["loc"]) or "scenario"
     msg = err["msg"].removeprefix("Value error, ")
     more = f" (+{exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
     value = err.get("input")
+    if err["type"] == "missing":  # the input shown would be the whole enclosing table
+        return f"field {loc}: {msg}{more}"
     shown = repr(value) if not isinstance(value, dict | list) or len(repr(value)) < 60 else "..."
     return f"field {loc}: {msg} (got {shown}){more}"
 

@@ -76,6 +76,11 @@ def test_json_dump_loads_back(tmp_path: Path) -> None:
         (USER_TOML.replace('id = "tower"', 'id = "b1:0"'), ".toml", "collide with road-target ids"),
         (USER_TOML.replace("budget = 5", "budget = 5\nbogus = 1"), ".toml", "field solver.bogus"),
         (USER_TOML.replace('name = "yard"', ""), ".toml", "field name: Field required"),
+        (
+            'name = "x"\n[roads]\nhome = [[0, 0], [1, 0]]\nb1 = [[3, 0]]\nb2 = [[1, -2]]\n',
+            ".toml",
+            "fields required: stop1, stop2",
+        ),
     ],
 )
 def test_bad_scenario_files_get_one_precise_line(

@@ -34,6 +34,8 @@ def one_line_errors(fn: Callable[P, R]) -> Callable[P, R]:
             raise fail(str(exc)) from None
         except ValidationError as exc:
             raise fail(describe_validation_error(exc)) from None
+        except BrokenPipeError:  # a ConnectionError too: the reader left (``| head``), not an error
+            raise
         except ConnectionError as exc:  # no router to reach, or the one started has exited
             raise fail(str(exc)) from None
         except OSError as exc:  # a file that cannot be read or written (an --out, --json, --plot)

@@ -124,7 +124,7 @@ def scenarios_show(
     if as_json:
         print(json.dumps(sc.model_dump(mode="json"), indent=2))
         return
-    print_table(scenarios_table([sc]))
+    print_table(scenarios_table([sc], title=f"Scenario {sc.name}"))
     net = sc.network
     for label, rng in (("stop 1", sc.stop1), ("stop 2", sc.stop2)):
         (xlo, xhi), (ylo, yhi) = net.box(rng)

@@ -13,11 +13,11 @@ from scenarios.targets import scenario_targets
 def evaluation_table(ev: Evaluation) -> Table:
     """The paper's Table III for one plan, plus feasibility and the dropped targets."""
     p = ev.params
-    t = Table(
-        title=f"{ev.scenario}: stop 1 ({p[0]:.3f}, {p[1]:.3f}) km, stop 2 ({p[2]:.3f}, {p[3]:.3f}) km, "
-        f"waits {p[4]:g} / {p[5]:g} min, start depot {p[6]:g}",
-        title_justify="left",
+    title = (
+        f"{ev.scenario}: stop 1 ({p[0]:.3f}, {p[1]:.3f}) km, stop 2 ({p[2]:.3f}, {p[3]:.3f}) km, "
+        f"waits {p[4]:g} / {p[5]:g} min, start depot {p[6]:g}"
     )
+    t = Table(title=title, title_justify="left", min_width=len(title))  # the title on one line
     t.add_column("metric")
     t.add_column("value", justify="right")
     label = "gap T_UGV - T_UAV" if ev.objective == "gap" else "mission time T_UGV"
@@ -65,8 +65,8 @@ def route_table(ev: Evaluation) -> Table:
     return t
 
 
-def scenarios_table(scenarios: list[Scenario]) -> Table:
-    t = Table(title="Built-in scenarios", title_justify="left")
+def scenarios_table(scenarios: list[Scenario], title: str = "Built-in scenarios") -> Table:
+    t = Table(title=title, title_justify="left")
     for col in ("name", "targets", "home km", "b1 km", "b2 km", "stop 1 range", "stop 2 range", "waits"):
         t.add_column(col)
     for s in scenarios:
