@@ -174,12 +174,15 @@ def _say_exits(team: Team, said: dict[str, float], out: Path, session: Any, run:
     left to evaluate: stop the run with the reason (it used to wait for ever, silent)."""
     for name, p in team.procs:
         code = p.poll()
-        if code is not None and name not in said and name != "router":
+        # Exit 0 is a normal end, after the stop (a worker leaves on the reply that says so,
+        # maybe before the stats sample that ends this loop).
+        if code not in (None, 0) and name not in said and name != "router":
             said[name] = time.monotonic()
             log_file = out / f"{name}.log"
             print(f"{name} exited with code {code} before the run's end: see {log_file}", file=sys.stderr)
     ours = [name for name, _ in team.procs if name.startswith("worker")]
-    if not ours or not all(w in said for w in ours) or time.monotonic() < said.get("checked", 0.0) + 5:
+    gone = [name for name, p in team.procs if name.startswith("worker") and p.poll() is not None]
+    if not ours or len(gone) < len(ours) or time.monotonic() < said.get("checked", 0.0) + 5:
         return
     said["checked"] = time.monotonic()
     keys = Keys(run)

@@ -136,7 +136,9 @@ def deliver(
             return request(session, keys.complete, req, CompleteReply, timeout_s=ANSWER_WAIT_S)
         except ProtocolError as exc:
             log.error("the store refused the result of job %d (%s): %s", req.job_id, req.key, exc)
-            if req.evaluation.get("failed"):
+            if req.evaluation.get("failed") or "internal error:" in str(exc):
+                # An internal error (its database, say) may pass: the job goes back on its lease
+                # and the plan is evaluated again, rather than recorded as failed for good.
                 return CompleteReply(run=req.run, accepted=False)
             failed = failed_result(req.key, params, f"the store refused the result: {exc}"[:1000])
             req = CompleteRequest(**{**req.model_dump(), "evaluation": failed})

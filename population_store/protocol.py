@@ -88,6 +88,8 @@ class RunConfig(Message):
     lease_s: float = Field(30.0, gt=0)
     generations: int = Field(11, ge=1)
     """For the GA baseline: how many generations it runs."""
+    method: Literal["ateams", "baseline"] = "ateams"
+    """Whose run it is: the A-Team's, or the GA baseline's (which does not resume)."""
 
 
 class SubmitRequest(Message):

@@ -86,6 +86,9 @@ class SqliteStore(MemoryStore):
         self.db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
         self.db.execute("PRAGMA journal_mode=WAL")
         self.db.execute("PRAGMA synchronous=NORMAL")
+        # One read transaction for every table: a reader of a live run (``ateams report``) sees
+        # one snapshot, not a population key whose result was recorded after it read the archive.
+        self.db.execute("BEGIN")
         meta = {k: json.loads(v) for k, v in self.db.execute("SELECT k, v FROM meta")}
         state = meta["state"]
         self.started_at = state["started_at"]
@@ -122,7 +125,6 @@ class SqliteStore(MemoryStore):
         for agent, kind, asked, imp in self.db.execute("SELECT agent, kind, asked, improvements FROM agents"):
             self.agents[agent] = AgentStats(kind, asked, imp)
         self.history = [json.loads(e) for (e,) in self.db.execute("SELECT entry FROM history ORDER BY i")]
-        self.db.execute("BEGIN")
         return self
 
     def close(self) -> None:

@@ -235,9 +235,14 @@ class MemoryStore:
         self.job_of_key.pop(key, None)
         if record_depot_best(member, self.depot_best):
             self.last_improvement_eval = self.evaluated
-        new_best = improves(member, self.last_progress())
-        if new_best:
+        # The best follows the ranking (0.01 min steps, then the tie-break), so the result's best
+        # is the sorted population's first; progress is a new best more than IMPROVEMENT_MIN
+        # better than the last recorded progress.
+        becomes_best = self.best_key is None or self._ranks_before_best(member)
+        if becomes_best:
             self.best_key = key
+        new_best = becomes_best and improves(member, self.last_progress())
+        if new_best:
             self.agents.setdefault(job.agent, AgentStats("unknown")).improvements += 1
             entry = {
                 "t_s": member.created_s,
@@ -249,10 +254,6 @@ class MemoryStore:
             self.history.append(entry)
             self._save_history(entry)
             self._save_agent(job.agent)
-        elif self.best_key is None or self._ranks_before_best(member):
-            # The best follows the ranking (0.01 min steps), so the result's best is the sorted
-            # population's first; only a gain beyond IMPROVEMENT_MIN counts as progress above.
-            self.best_key = key
         self.seq += 1
         self._save_job(job)
         self._save_result(member, evaluation)

@@ -78,6 +78,8 @@ def test_bad_input_one_line_exit_2(args: list[str], needle: str) -> None:
         (["run", "--evaluator", "bogus"], "unknown evaluator 'bogus': use inner or sleep:SECONDS"),
         (["worker", "--run", "x", "--evaluator", "sleep:-1"], "unknown evaluator 'sleep:-1'"),
         (["run", "--seed", "-1"], "'--seed'"),
+        (["agent", "ga", "--run", "x", "--seed", "-1"], "'--seed'"),
+        (["store", "--db", "/nonexistent/never.db", "--run", "x", "--connect", "bogus"], "endpoint 'bogus'"),
         (["run", "--population-size", "0"], "population_size: Input should be greater than or equal to 2"),
     ],
 )
@@ -161,16 +163,17 @@ def test_resume_refuses_a_baseline_run_and_says_what_it_ignores(tmp_path: Path) 
     base, team = tmp_path / "base", tmp_path / "team"
     for out, kind, cfg in (
         (base, "baseline", RunConfig(run="b", scenario={"name": "x"}, rounds=10**6)),
+        (tmp_path / "early", None, RunConfig(run="e", scenario={"name": "x"}, method="baseline")),
         (team, "ga", RunConfig(run="t", scenario=load_scenario("scenario1").model_dump(), max_evals=1)),
     ):
         out.mkdir()
         s = SqliteStore(out / "store.sqlite", cfg)
-        s.submit(f"{kind}-1", kind, [])
+        if kind:  # else a baseline stopped before it asked for anything: no agent recorded
+            s.submit(f"{kind}-1", kind, [])
         s.close()
-    r = run("run", "--resume", "--out", str(base))
-    assert (
-        r.returncode == 2 and "holds a GA baseline run (ateams baseline), which does not resume" in r.stderr
-    )
+    for folder in (base, tmp_path / "early"):
+        r = run("run", "--resume", "--out", str(folder))
+        assert r.returncode == 2 and "holds a GA baseline run (ateams baseline), which does not" in r.stderr
     r = run(
         "run",
         "--resume",

@@ -387,3 +387,15 @@ def test_a_result_the_store_refuses_is_replaced_by_a_failed_one_not_offered_for_
     assert (
         "the store refused the result" in seen[1]["reasons"][0] and "exceeds 1048576" in seen[1]["reasons"][0]
     )
+    # An internal error of the store (its database, say) may pass: the result is not turned into
+    # a failed one for good; the job is left to its lease, to be evaluated again.
+    internal: list[bytes] = []
+
+    def fail_inside(query) -> None:
+        internal.append(query.payload.to_bytes())
+        query.reply_err(b"internal error: OperationalError: disk I/O error")
+
+    with open_session(BusOptions(connect=(cluster.endpoint,)), deadline_s=30) as other:
+        _q = other.declare_queryable(keys.complete, fail_inside)
+        ack = deliver(cluster.session, keys, req, params, threading.Event())
+    assert not ack.accepted and len(internal) == 1

@@ -129,6 +129,19 @@ def test_the_best_is_the_populations_first_even_below_the_improvement_step(make)
     assert s.agents["ga-1"].improvements == 2
 
 
+def test_a_gain_that_does_not_lead_the_ranking_is_not_progress(make) -> None:
+    """10.0 is progress; 9.9946 leads (bucket 9.99) but is under the step; 9.9899 is 0.01 below
+    10.0 but in the same bucket with a longer T_UGV, so it ranks after 9.9946: the best stays
+    the population's first, and only a best can be progress."""
+    s = make()
+    for key, obj, total in [("L", 10.0, 100.0), ("B", 9.9946, 100.0), ("N", 9.9899, 120.0)]:
+        s.submit("ga-1", "ga", [(key, [1.0])])
+        job = s.lease("w", now=1.0)
+        s.complete(job.job_id, key, {**_ev(key, obj), "total_time_min": total}, now=1.0)
+    assert s.members()[0].key == "B" and s.best().key == "B"
+    assert [h["key"] for h in s.history] == ["L"]
+
+
 def test_ties_break_by_t_ugv_under_gap_and_by_gap_under_mission_time(make) -> None:
     """The model's rule: equal objectives (to 0.01 min) rank the shorter T_UGV first under the
     gap objective; under mission_time, whose objective is T_UGV, the smaller gap."""

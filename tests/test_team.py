@@ -76,10 +76,10 @@ def test_run_finishes_with_a_feasible_sorted_result(solver_run) -> None:
     assert pop and [member_rank(m) for m in pop] == sorted(member_rank(m) for m in pop)
     assert {a["kind"] for a in result["agents"].values()} >= {"constructor", "ga", "nm"}
     assert sum(a["evaluations_asked"] for a in result["agents"].values()) >= result["evaluations"]
-    # The best follows the ranking; the history records gains over 0.01 min, so it may lag by less.
+    # The best follows the ranking (0.01 min buckets, then the tie-break): within 0.01 of its history.
     assert (
         result["history"]
-        and 0 <= result["history"][-1]["objective_min"] - result["best"]["objective_min"] <= 0.01
+        and abs(result["history"][-1]["objective_min"] - result["best"]["objective_min"]) <= 0.01
     )
     assert result["scenario"]["name"] == "scenario3"
 
@@ -106,6 +106,16 @@ def test_a_report_from_the_stores_database_matches_the_runs_result(solver_run, t
     assert rebuilt["best"] == ran["best"] and rebuilt["population"] == ran["population"]
     assert rebuilt["wall_time_s"] == rebuilt["last_evaluation_s"] > 0
     assert all((tmp_path / f).exists() for f in ("report.md", "route.png", "phases.png", "convergence.png"))
+    again = subprocess.run([*ATEAMS, "report", str(tmp_path / "x.sqlite")], capture_output=True, text=True)
+    assert again.returncode == 2 and "does not exist" in again.stderr
+    # Beside the run's own result.json, a rebuilt one is refused rather than written over it.
+    own = subprocess.run([*ATEAMS, "report", str(out / "store.sqlite")], capture_output=True, text=True)
+    assert own.returncode == 2 and "exists (the run's own result)" in own.stderr
+    assert json.loads((out / "result.json").read_text()) == ran
+    folder = subprocess.run(
+        [*ATEAMS, "report", str(out), "--out", str(tmp_path / "f")], capture_output=True, text=True
+    )
+    assert folder.returncode == 0 and (tmp_path / "f" / "report.md").exists(), folder.stderr
 
 
 def test_no_process_is_left_behind(solver_run) -> None:
@@ -308,7 +318,6 @@ def test_a_run_whose_workers_have_all_died_stops_and_says_why(tmp_path: Path) ->
             return int(out[0]) if out else None
 
         pid = wait_for(worker_pid, 30, "the worker")
-        wait_for(lambda: (tmp_path / "store.sqlite").exists(), 30, "the store")
         subprocess.run(["kill", "-9", str(pid)], check=True)
         _, err = team.communicate(timeout=60)
     finally:

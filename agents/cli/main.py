@@ -183,7 +183,10 @@ EvaluatorOpt = Annotated[
 
 
 def _bus(connect: list[str], listen: list[str], config: Path | None) -> BusOptions:
-    return BusOptions(connect=tuple(connect), listen=tuple(listen), config_file=config)
+    """The bus flags, checked now (a BusConfigError), before a command creates anything."""
+    opts = BusOptions(connect=tuple(connect), listen=tuple(listen), config_file=config)
+    opts.config()
+    return opts
 
 
 def _logging(level: str = "INFO") -> None:
@@ -191,6 +194,7 @@ def _logging(level: str = "INFO") -> None:
 
 
 @app.command("router")
+@one_line_errors
 def router_cmd(
     listen: Annotated[
         list[str], typer.Option("--listen", help="endpoint(s) (default tcp/127.0.0.1:7447, or the config's)")
@@ -286,12 +290,12 @@ def worker_cmd(
 @app.command("agent")
 @one_line_errors
 def agent_cmd(
-    kind: Annotated[str, typer.Argument(help="constructor, ga, nm, compass or destroyer")],
+    kind: Annotated[str, typer.Argument(help="constructor, ga, nm, compass, destroyer or baseline")],
     run: RunOpt,
     connect: ConnectOpt = [],  # noqa: B006
     listen: ListenOpt = [],  # noqa: B006
     config: ConfigOpt = None,
-    seed: Annotated[int | None, typer.Option(help="default: the run's seed")] = None,
+    seed: Annotated[int | None, typer.Option(min=0, help="default: the run's seed")] = None,
 ) -> None:
     """Start one agent; started while a search runs, it attaches to it.
 
@@ -363,7 +367,7 @@ def run_cmd(
         recorded = SqliteStore.read_config(out / "store.sqlite") if (out / "store.sqlite").exists() else None
         if recorded is None:
             raise fail(f"--resume: no run recorded in {out / 'store.sqlite'}")
-        if "baseline" in SqliteStore.read_agent_kinds(out / "store.sqlite"):
+        if recorded.method == "baseline" or "baseline" in SqliteStore.read_agent_kinds(out / "store.sqlite"):
             raise fail(
                 f"--resume: {out / 'store.sqlite'} holds a GA baseline run (ateams baseline), "
                 "which does not resume; start an A-Team run in another --out"
@@ -470,6 +474,7 @@ def baseline_cmd(
         max_minutes=max_minutes,
         seed=seed,
         generations=generations,
+        method="baseline",
     )
     if lockstep:
         from agents.lockstep import lockstep_team
@@ -548,7 +553,16 @@ def certs_cmd(
     print(f"user {user!r}, password {secret!r} (also in {files['users']})")
 
 
+def _rebuilt_from(path: Path) -> str | None:
+    """The database a result.json was rebuilt from by ``ateams report`` (None: a run's own)."""
+    try:
+        return json.loads(path.read_text()).get("rebuilt_from")
+    except (ValueError, AttributeError):
+        return None
+
+
 @app.command("report")
+@one_line_errors
 def report_cmd(
     result: Annotated[
         Path, typer.Argument(help="a result.json of ateams run or baseline, or a store's database")
@@ -566,6 +580,11 @@ def report_cmd(
     """
     from agents.cli.report import write_report
 
+    if result.is_dir():  # an --out of ateams run, or a store's folder
+        found = [p for p in (result / "result.json", result / "store.sqlite") if p.is_file()]
+        if not found:
+            raise fail(f"{result} holds neither a result.json nor a store.sqlite")
+        result = found[0]
     if not result.exists():
         raise fail(f"{result} does not exist")
     files = []
@@ -576,12 +595,16 @@ def report_cmd(
 
         if SqliteStore.read_config(result) is None:
             raise fail(f"{result}: a database without a run")
+        target = (out or result.parent) / "result.json"
+        if target.exists() and _rebuilt_from(target) != str(result.resolve()):
+            raise fail(f"{target} exists (the run's own result): report it, or give another --out")
         recorded = build_result(result, wall_time_s=0.0)
         recorded["wall_time_s"] = recorded["last_evaluation_s"]  # the store does not know the end
-        (out or result.parent).mkdir(parents=True, exist_ok=True)
-        result = (out or result.parent) / "result.json"
-        result.write_text(json.dumps(recorded, indent=2) + "\n")
-        files.append(result)
+        recorded["rebuilt_from"] = str(result.resolve())
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_text(json.dumps(recorded, indent=2) + "\n")
+        files.append(target)
+        result = target
     try:
         files += write_report(result, out or result.parent)
     except (ValueError, KeyError) as exc:
@@ -594,7 +617,10 @@ def main() -> None:
     """The ``ateams`` command. A usage error (a bad option value, an unknown option) is one
     line on stderr with exit 2, like every other bad input, instead of a framed box."""
     try:
-        code = app(standalone_mode=False)
+        code = app(prog_name="ateams", standalone_mode=False)
+    except typer.Abort:
+        print("Aborted!", file=sys.stderr)
+        sys.exit(1)
     except Exception as exc:
         show, exit_code = getattr(exc, "format_message", None), getattr(exc, "exit_code", None)
         if show is None or not isinstance(exit_code, int):  # not a usage error of the parser
