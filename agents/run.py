@@ -163,9 +163,19 @@ def run_team(
         print("interrupted: stopping every process", file=sys.stderr)
     finally:
         team.stop()
-    result = build_result(db, time.monotonic() - started, interrupted)
+    earlier = _earlier_wall_time(out) if resume else 0.0
+    result = build_result(db, earlier + time.monotonic() - started, interrupted)
     (out / "result.json").write_text(json.dumps(result, indent=2) + "\n")
     return result
+
+
+def _earlier_wall_time(out: Path) -> float:
+    """The wall time of the earlier sessions of a resumed run (from its last result.json), so
+    that the result's is the run's, not the last session's alone."""
+    try:
+        return float(json.loads((out / "result.json").read_text()).get("wall_time_s", 0.0))
+    except (OSError, ValueError, TypeError, AttributeError):
+        return 0.0
 
 
 def _say_exits(team: Team, said: dict[str, float], out: Path, session: Any, run: str) -> None:

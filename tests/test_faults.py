@@ -7,6 +7,7 @@ import json
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -128,6 +129,7 @@ def test_ctrl_c_then_resume_continues_the_same_run(tmp_path: Path) -> None:
     import sqlite3
 
     assert sqlite3.connect(db).execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+    resumed_at = time.monotonic()
     again = subprocess.run(
         [*ATEAMS, "run", "--resume", "--evaluator", "sleep:0.2", "--workers", "2", "--out", str(out)],
         capture_output=True,
@@ -138,6 +140,8 @@ def test_ctrl_c_then_resume_continues_the_same_run(tmp_path: Path) -> None:
     result = json.loads((out / "result.json").read_text())
     assert result["run"] == first["run"] and result["stop_reason"].startswith("max_evals")
     assert result["evaluations"] >= 40 and result["evaluations"] >= first["evaluations"]
+    # Both sessions' time: more than the resuming process lived (its session alone is less).
+    assert result["wall_time_s"] > time.monotonic() - resumed_at > 0
     keys = [k for (k,) in sqlite3.connect(db).execute("SELECT key FROM archive")]
     assert len(keys) == len(set(keys)) == result["evaluations"]
 
