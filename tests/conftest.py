@@ -16,6 +16,25 @@ FEASIBLE_PLANS = {
 
 FAST = SolverSettings(budget=10)
 
+YARD_TOML = """
+name = "yard"
+[roads]
+home = [[0.0, 0.0], [1.0, 0.0]]
+b1 = [[3.0, 0.0], [5.0, 0.0]]
+b2 = [[1.0, -2.0]]
+[stop1]
+branch = "b1"
+orders = [0, 1]
+[stop2]
+branch = "b2"
+orders = [0, 0]
+[[targets]]
+id = "tower"
+x_km = 4.0
+y_km = 2.0
+"""
+"""The README's example scenario file: a tiny user scenario with one off-road target."""
+
 
 @pytest.fixture(scope="session")
 def scenario1() -> Scenario:

@@ -9,30 +9,9 @@ import pytest
 
 from inner_solver import evaluate
 from scenarios import ScenarioError, load_scenario, scenario_targets
-from tests.conftest import FAST
+from tests.conftest import FAST, YARD_TOML
 
-USER_TOML = """
-name = "yard"
-description = "a user's scenario with off-road targets"
-[stop1]
-branch = "b1"
-orders = [0, 1]
-[stop2]
-branch = "b2"
-orders = [0, 0]
-[roads]
-home = [[0.0, 0.0], [1.0, 0.0]]
-b1 = [[3.0, 0.0], [5.0, 0.0]]
-b2 = [[1.0, -2.0]]
-[[targets]]
-id = "tower"
-x_km = 4.0
-y_km = 2.0
-[uav]
-capacity_kj = 300.0
-[solver]
-budget = 5
-"""
+USER_TOML = YARD_TOML + "[uav]\ncapacity_kj = 300.0\n[solver]\nbudget = 5\n"
 
 
 def test_user_toml_with_off_road_targets(tmp_path: Path) -> None:

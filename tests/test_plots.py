@@ -13,7 +13,7 @@ import pytest
 from agents.cli.plots import convergence_figure, phases_figure, route_figure
 from inner_solver import Evaluation, evaluate
 from scenarios import Scenario, load_scenario, scenario_targets
-from tests.conftest import FEASIBLE_PLANS
+from tests.conftest import FEASIBLE_PLANS, YARD_TOML
 from tests.helpers import ATEAMS
 
 
@@ -127,30 +127,11 @@ def test_report_and_plot_commands(tmp_path: Path, plan) -> None:
     assert missing.returncode == 2 and "does not exist" in missing.stderr
 
 
-YARD = """
-name = "yard"
-[roads]
-home = [[0.0, 0.0], [1.0, 0.0]]
-b1 = [[3.0, 0.0], [5.0, 0.0]]
-b2 = [[1.0, -2.0]]
-[stop1]
-branch = "b1"
-orders = [0, 1]
-[stop2]
-branch = "b2"
-orders = [0, 0]
-[[targets]]
-id = "tower"
-x_km = 4.0
-y_km = 2.0
-"""
-
-
 def test_a_ride_is_drawn_along_the_ugvs_way_through_the_stops_between(tmp_path: Path) -> None:
     """The README's yard: the UAV lands at stop 1 and rides home; the UGV goes by stop 2 (at
     the end of b2), so the ride's line must pass there, not along the home road straight."""
     p = tmp_path / "yard.toml"
-    p.write_text(YARD)
+    p.write_text(YARD_TOML)
     s = load_scenario(p)
     ev = evaluate(s, [4, 0, 1, -2, 10, 10, 1])
     rides = [(a.kind, b.kind) for a, b in itertools.pairwise(ev.uav.route) if b.rode]
