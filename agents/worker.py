@@ -12,7 +12,7 @@ from collections.abc import Callable
 import zenoh
 
 from agents.process import exit_on_sigterm
-from population_store.bus import BusOptions, Keys, open_session, request, request_retry
+from population_store.bus import BusOptions, Keys, open_session, request_retry
 from population_store.protocol import (
     CompleteReply,
     CompleteRequest,
@@ -85,7 +85,6 @@ def make_evaluator(spec: str, scenario_dict: dict) -> Evaluator:
 
 
 FAILED_RANK = 10**6  # a failed evaluation ranks after every real one
-ANSWER_WAIT_S = 5.0  # how long one offer of a result waits for the store's answer
 
 
 def failed_result(key: str, params: list[float], reason: str) -> dict:
@@ -129,11 +128,9 @@ def deliver(
     and replaced by a failed result with the store's reason, offered once: a refusal that
     repeats (a result over the size limit) would otherwise send the job round the queue for
     ever. If that is refused too, the job is left to its lease and the worker goes on."""
-    end = time.monotonic() + 600.0
-    delay = 0.05
     while True:
         try:
-            return request(session, keys.complete, req, CompleteReply, timeout_s=ANSWER_WAIT_S)
+            return request_retry(session, keys.complete, req, CompleteReply, 600.0, stop=stop)
         except ProtocolError as exc:
             log.error("the store refused the result of job %d (%s): %s", req.job_id, req.key, exc)
             if req.evaluation.get("failed") or "internal error:" in str(exc):
@@ -143,13 +140,10 @@ def deliver(
             failed = failed_result(req.key, params, f"the store refused the result: {exc}"[:1000])
             req = CompleteRequest(**{**req.model_dump(), "evaluation": failed})
         except TimeoutError:
-            if stop.is_set():
-                log.warning("run stopped: the result of job %d (%s) was not delivered", req.job_id, req.key)
-                return None
-            if time.monotonic() >= end:
+            if not stop.is_set():
                 raise
-            stop.wait(delay)
-            delay = min(1.0, delay * 2)
+            log.warning("run stopped: the result of job %d (%s) was not delivered", req.job_id, req.key)
+            return None
 
 
 def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: str | None = None) -> int:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import re
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -153,16 +154,26 @@ def request(
 
 
 def request_retry(
-    session: zenoh.Session, key: str, msg: BaseModel, reply_type: type[M], deadline_s: float = 60.0
+    session: zenoh.Session,
+    key: str,
+    msg: BaseModel,
+    reply_type: type[M],
+    deadline_s: float = 60.0,
+    stop: threading.Event | None = None,
 ) -> M:
-    """``request`` until it is answered: the store may be restarting, the router reconnecting."""
+    """``request`` until it is answered: the store may be restarting, the router reconnecting.
+    A TimeoutError at the deadline, or at the first silence once ``stop`` is set (a run that has
+    stopped: its store leaves, nobody will answer)."""
     end = time.monotonic() + deadline_s
     delay = 0.05
     while True:
         try:
             return request(session, key, msg, reply_type)
         except TimeoutError:
-            if time.monotonic() >= end:
+            if time.monotonic() >= end or (stop is not None and stop.is_set()):
                 raise
-            time.sleep(delay)
+            if stop is not None:
+                stop.wait(delay)
+            else:
+                time.sleep(delay)
             delay = min(1.0, delay * 2)
