@@ -58,25 +58,13 @@ class SqliteStore(MemoryStore):
 
     @staticmethod
     def read_config(path: str | Path) -> RunConfig | None:
-        db = sqlite3.connect(str(path))
-        try:
-            row = db.execute("SELECT v FROM meta WHERE k = 'config'").fetchone()
-        except sqlite3.DatabaseError:
-            return None
-        finally:
-            db.close()
-        return RunConfig.model_validate_json(row[0]) if row else None
+        rows = _rows(path, "SELECT v FROM meta WHERE k = 'config'")
+        return RunConfig.model_validate_json(rows[0][0]) if rows else None
 
     @staticmethod
     def read_agent_kinds(path: str | Path) -> set[str]:
         """The kinds of agent a recorded run has had (``baseline`` for the GA baseline's run)."""
-        db = sqlite3.connect(str(path))
-        try:
-            return {k for (k,) in db.execute("SELECT kind FROM agents")}
-        except sqlite3.DatabaseError:
-            return set()
-        finally:
-            db.close()
+        return {k for (k,) in _rows(path, "SELECT kind FROM agents")}
 
     @classmethod
     def _load(cls, path: str | Path, config: RunConfig) -> SqliteStore:
@@ -186,3 +174,14 @@ class SqliteStore(MemoryStore):
     def _commit(self) -> None:
         self.db.execute("COMMIT")
         self.db.execute("BEGIN")
+
+
+def _rows(path: str | Path, sql: str) -> list[tuple]:
+    """A query's rows from a database file, none from a file that is not one of ours."""
+    db = sqlite3.connect(str(path))
+    try:
+        return db.execute(sql).fetchall()
+    except sqlite3.DatabaseError:
+        return []
+    finally:
+        db.close()
