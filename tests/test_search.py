@@ -690,3 +690,73 @@ def test_compass_polishes_another_depot_before_a_slightly_better_plan_of_the_las
         ctx.members["d2"] = d2
         agent.step(ctx)
         assert agent.polish.start.params[6] == expected_depot, better
+
+
+def _edge_dial(space: ParamSpace):
+    """Scenario 2's 24.7 plateau in stop 1 and w1 (b2 and w2 held): 24.7 + w2 for stop 1 in the
+    first 80% of its section whatever w1; in the next 10%, 24.7 + w2 from w1 = 21 up, 22.9 + w2
+    for w1 in 17-20, infeasible below; beyond, infeasible. ``along`` is stop 1's place (0-1)."""
+    lo, hi = space.road_bounds()
+
+    def along(x: list[float]) -> float:
+        return (space.to_road(x)[0] - lo[0]) / (hi[0] - lo[0])
+
+    def dial(x: list[float]) -> tuple[float, bool]:
+        a, (w1, w2) = along(x), space.to_road(x)[2:4]
+        if a < 0.8 or (a <= 0.9 and w1 >= 21):
+            return 24.7 + w2, True
+        return 22.9 + w2, bool(a <= 0.9 and w1 >= 17)
+
+    return dial, along
+
+
+def test_compass_probes_the_plateaus_edge_and_walks_the_wait_down_from_it(space: ParamSpace) -> None:
+    """From stop 1 at 30% of its section and w1 = 10 no step improves and the plateau walk
+    (the waits) stays at 24.7; the better plans lie only on the plateau's edge along stop 1,
+    where the plan turns infeasible. The compass raises w1 to its longest (a tie), probes stop 1
+    out to that edge, and walks w1 down from there to 22.9."""
+    from agents.search.compass import CompassImprover
+
+    lo, hi = space.road_bounds()
+    dial, along = _edge_dial(space)
+    start = space.from_road(np.array([lo[0] + 0.3 * (hi[0] - lo[0]), (lo[1] + hi[1]) / 2, 10.0, 2.0, 3.0]))
+    ctx = FakeContext(space, dial, total=lambda x: 180.0 + x[4] + x[5] + 60 * along(x))
+    ctx.members = {"s": member("s", start, dial(start)[0]).model_copy(update={"total_time_min": 250.0})}
+    agent = CompassImprover()
+    for _ in range(200):
+        agent.step(ctx)
+    best = ctx.population()[0]
+    assert best.objective_min == pytest.approx(24.9)  # 22.9 + w2
+    assert 0.8 <= along(best.params) <= 0.9
+    assert 17 <= best.params[4] <= 20
+
+
+def test_an_edge_probe_brackets_the_edge_and_ignores_a_rise_or_the_sections_end(space: ParamSpace) -> None:
+    """A probe doubles its step while the plan ties, then halves into the bracket: it ends
+    within its least step of the edge; an edge found only by the objective rising, or a
+    section's end reached, is not an edge of the feasible region."""
+    from agents.search.compass import EdgeProbe
+
+    lo, hi = space.road_bounds()
+    length = hi[0] - lo[0]
+    edge = lo[0] + 0.83 * length
+
+    def run(objective) -> EdgeProbe:
+        x = np.array([lo[0] + 0.1 * length, lo[1], 30.0, 2.0, 1.0])
+        origin = member("o", space.from_road(x), 24.7)
+        probe = EdgeProbe(origin, x, 24.7, 0, 1.0, 0.1 * length, 0.01 * length)
+        for _ in range(40):
+            y = probe.candidate(lo, hi)
+            if y is None:
+                break
+            obj, feasible = objective(y[0])
+            probe.record(y, member("p", space.from_road(y), obj, feasible))
+        assert probe.finished
+        return probe
+
+    wall = run(lambda s: (24.7, s <= edge))
+    assert wall.at_edge and edge - 0.01 * length <= wall.x[0] <= edge
+    rise = run(lambda s: (24.7 + 5 * (s > edge), True))
+    assert not rise.at_edge and edge - 0.01 * length <= rise.x[0] <= edge
+    flat = run(lambda s: (24.7, True))
+    assert not flat.at_edge and flat.x[0] == pytest.approx(hi[0])

@@ -36,6 +36,18 @@ there has several plans the roads alone rule out.
 
 Where a polish starts: ``starts`` (the best first, then a repair of each depot without a
 feasible plan, from its least infeasible one), the depot just polished last (``begin``).
+
+A polish that stalls on the run's best plateau first probes that plateau's edges
+(``EdgeProbe``, ``CompassImprover.probe_edges``) and polishes from each edge where the plan
+turns infeasible. On scenario 2 the 24.7 plateau is flat in stop 1 and w1 wherever it is
+feasible (b2 at 10.86 km, w2 = 2, d3): 24.71 for stop 1 from 6.5 to 8.15 km and every w1, while
+the plans better than it (22.95-23.7) lie only where stop 1 is 8.3-8.6 km with w1 near 17, on
+the border of plans that drop targets (``bench.landscape``). A polish that reached the plateau
+with stop 1 at 6.7 km has no step that improves, and its plateau walk (the waits) stays at
+24.71; with w1 raised to 50 (a tie), stop 1 is feasible out to 8.6 km, and from there w1 comes
+down to 17 (23.7), where the polish takes stop 1 back to 8.3 km (22.97). In lockstep, dev seeds
+100-107, scenario 2's finals went from 2 of 8 within a minute of the best (the rest 24.0-24.8)
+to 8 of 8 (22.73-23.00).
 """
 
 from __future__ import annotations
@@ -69,6 +81,7 @@ SPLIT_STEP_MIN = 4.0  # the splits of the total wait, this far apart
 CHUNK = 4
 TIE_OBJ_MIN = 0.25  # min: a plan this close to the polish's objective ties it
 TIE_TOTAL_MIN = 0.5  # min: a tie this much shorter in total is a move (along a plateau)
+EDGE_LEAST = 0.01  # of the section's length: an edge probe's bracket, at the least
 
 
 def _direction(delta: np.ndarray) -> np.ndarray:
@@ -111,6 +124,7 @@ class Polish:
         self.scanned_at: np.ndarray | None = None  # where they were last tried
         self.walking = False  # a plateau walk: the waits alone, ties shorter in total move
         self.walked_from: float | None = None  # the objective where the last walk began
+        self.probed = False  # whether its plateau's edges were probed (at its first stall)
 
     def overtaken(self, pop: list[Member]) -> bool:
         """Whether another agent has found a better feasible plan of this depot than the
@@ -208,12 +222,71 @@ class Polish:
         return out
 
 
+class EdgeProbe:
+    """A line search along one gene, from a plateau's plan towards its edge in one direction:
+    the step doubles while the plan ties the plateau (feasible, within TIE_OBJ_MIN of
+    ``value``), then halves into the bracket between the farthest tie and the first plan that
+    does not, down to ``least`` (a wait moves by whole minutes). The edge is the farthest tie
+    (``reached``, the origin when no step tied), kept only where a plan beyond it was
+    infeasible (``at_edge``): that is where the constraints bind; a probe that runs to the
+    range's end, or stops where the objective rises, found no edge of the feasible region.
+    ``then``: the waits to probe next, downwards, from the edge found."""
+
+    def __init__(
+        self,
+        origin: Member,
+        x: np.ndarray,
+        value: float,
+        gene: int,
+        sign: float,
+        step: float,
+        least: float,
+        then: tuple[int, ...] = (),
+    ) -> None:
+        self.x, self.value, self.gene, self.sign = x.copy(), value, gene, sign
+        self.step, self.least, self.then = step, least, then
+        self.growing, self.finished, self.at_edge = True, False, False
+        self.reached: Member = origin
+
+    def candidate(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray | None:
+        """The next plan to try, or None when the probe is over (the bracket is below its least,
+        or the last tie is at the range's end)."""
+        g = self.gene
+        y = self.x.copy()
+        y[g] = np.clip(y[g] + self.sign * self.step, lo[g], hi[g])
+        if g >= 2:
+            y[g] = np.round(y[g])
+        if self.finished or abs(y[g] - self.x[g]) < 1e-9:
+            self.finished = True
+            return None
+        return y
+
+    def record(self, y: np.ndarray, m: Member | None) -> None:
+        """The plan tried and its evaluation (None: refused, or screened over the UGV's energy)."""
+        if m is not None and m.feasible and penalised(m) <= self.value + TIE_OBJ_MIN:
+            self.x, self.reached = y, m
+            if self.growing:
+                self.step *= 2
+            else:
+                self.step /= 2
+        else:
+            self.at_edge |= m is None or not m.feasible
+            self.growing = False
+            self.step /= 2
+        if not self.growing and self.step < self.least:
+            self.finished = True
+
+
 class CompassImprover:
     kind = "compass"
 
     def __init__(self) -> None:
         self.polished = Polished()
         self.polish: Polish | None = None
+        self.probes: list[EdgeProbe] = []  # the edge probes under way
+        self.edges: list[tuple[Member, bool]] = []  # the edges found, polishes to come (walk first?)
+        self.from_edge = False  # whether the current polish started at an edge (it probes none)
+        self.probed_from: set[str] = set()  # the edges the waits' probes started from
 
     @staticmethod
     def starts(pop: list[Member]) -> list[Member]:
@@ -247,6 +320,20 @@ class CompassImprover:
         scenario 1 runs whose repairs never became feasible (before the energy screen)."""
         if not any(m.feasible for m in pop):
             return None
+        lo, hi = ctx.space.road_bounds()
+        length = hi[:2] - lo[:2]
+        first = np.array([*(STOP_STEP * length), WAIT_STEP, WAIT_STEP])
+        least = np.array([*np.minimum(MIN_STOP_STEP_KM, length), 1.0, 1.0])
+        while self.edges:  # a plateau's edges: the same objective, so Polished would skip them
+            m, walk_first = self.edges.pop(0)
+            if m.key not in self.polished.keys:
+                self.polished.add(m)
+                self.from_edge = True
+                edge = Polish(m, ctx.space.to_road(m.params), first, least)
+                if walk_first:  # on the plateau: its waits are walked first
+                    edge.walk()
+                return edge
+        self.from_edge = False
         starts = self.starts(pop)
         if self.polish is not None:
             d, bar = self.polish.x[-1], self.polish.value - OVERTAKEN_MIN
@@ -254,17 +341,107 @@ class CompassImprover:
         for m in starts:
             if m not in self.polished:
                 self.polished.add(m)
-                lo, hi = ctx.space.road_bounds()
-                length = hi[:2] - lo[:2]
-                first = np.array([*(STOP_STEP * length), WAIT_STEP, WAIT_STEP])
-                least = np.array([*np.minimum(MIN_STOP_STEP_KM, length), 1.0, 1.0])
                 return Polish(m, ctx.space.to_road(m.params), first, least)
         return None
 
+    def probe_edges(self, pop: list[Member], ctx: Context) -> None:
+        """At the first stall of a polish on the run's best plateau (within TIE_OBJ_MIN of the
+        best feasible plan) that did not start at an edge itself: from its plan with the waits
+        raised to their longest where that ties (``slack``), a probe along each stop either way
+        and down each raised wait; from each stop's edge, a probe down each raised wait."""
+        p = self.polish
+        best = next((m for m in pop if m.feasible), None)
+        if p is None or self.from_edge or best is None or p.value > penalised(best) + TIE_OBJ_MIN:
+            return
+        origin, x, raised = self.slack(p, ctx)
+        self.probed_from = set()
+        lo, hi = ctx.space.road_bounds()
+        length = hi[:2] - lo[:2]
+        self.probes = [
+            EdgeProbe(
+                origin,
+                x,
+                p.value,
+                g,
+                sign,
+                STOP_STEP * length[g],
+                max(EDGE_LEAST * length[g], MIN_STOP_STEP_KM),
+                raised,
+            )
+            for g in range(2)
+            for sign in (1.0, -1.0)
+            if length[g] > 0
+        ]
+        self.probed_from.add(origin.key)
+        self.probes += [EdgeProbe(origin, x, p.value, g, -1.0, WAIT_STEP, 1.0) for g in raised]
+
+    @staticmethod
+    def slack(p: Polish, ctx: Context) -> tuple[Member, np.ndarray, tuple[int, ...]]:
+        """The polish's plan with w1, w2 or both at their longest, the most of them that ties
+        its objective (three plans, one batch): its evaluation, road coordinates and the waits
+        raised. A longer wait leaves the UAV a longer landing window, so on a plateau flat in a
+        wait the plan stays feasible the farthest along the stops with that wait at its longest
+        (scenario 2: stop 1 is feasible out to 8.6 km with w1 from 17 up, to 8.15 km with
+        w1 = 2); a probe down the wait then finds its shortest there."""
+        space = ctx.space
+        hi = space.road_bounds()[1]
+        raised = []
+        for genes in ((2, 3), (2,), (3,)):
+            y = p.x.copy()
+            y[list(genes)] = hi[list(genes)]
+            if not np.array_equal(y, p.x) and space.over_energy_mj(space.from_road(y)) <= 0.0:
+                raised.append((genes, y))
+        results = ctx.evaluate([space.from_road(y) for _, y in raised]) if raised else []
+        for (genes, y), m in zip(raised, results, strict=True):  # the most raised first
+            if m is not None and m.feasible and penalised(m) <= p.value + TIE_OBJ_MIN:
+                return m, y, genes
+        return p.start, p.x, ()
+
+    def step_probes(self, ctx: Context) -> None:
+        """One plan of each probe under way, evaluated together. A finished probe at an edge
+        starts its probes down the raised waits, or (none raised, or a wait's probe) becomes a
+        polish's start: walking the waits first after a stop's probe, a whole poll after a
+        wait's."""
+        space = ctx.space
+        lo, hi = space.road_bounds()
+        tries = [(pr, pr.candidate(lo, hi)) for pr in self.probes]
+        tries = [(pr, y) for pr, y in tries if y is not None]
+        fits = [(pr, y) for pr, y in tries if space.over_energy_mj(space.from_road(y)) <= 0.0]
+        for pr, y in tries:
+            if all(pr is not q for q, _ in fits):
+                pr.record(y, None)
+        results = ctx.evaluate([space.from_road(y) for _, y in fits]) if fits else []
+        for (pr, y), m in zip(fits, results, strict=True):
+            pr.record(y, m)
+        for pr in [pr for pr in self.probes if pr.finished]:
+            self.probes.remove(pr)
+            if not pr.at_edge:
+                continue
+            if pr.then:
+                if pr.reached.key in self.probed_from:  # two stops' probes ended at one plan
+                    continue
+                self.probed_from.add(pr.reached.key)
+                self.probes += [
+                    EdgeProbe(pr.reached, pr.x, pr.value, g, -1.0, WAIT_STEP, 1.0) for g in pr.then
+                ]
+            else:
+                self.edges.append((pr.reached, pr.gene < 2))
+
     def step(self, ctx: Context) -> None:
         pop = ctx.population()
-        if self.polish is not None and self.polish.stalled() and self.polish.may_walk():
-            self.polish.walk()
+        if self.probes:
+            self.step_probes(ctx)
+            if not self.probes and self.edges:  # the edges go before the rest of the polish
+                self.polish = None
+            return
+        if self.polish is not None and self.polish.stalled() and not self.polish.overtaken(pop):
+            if not self.polish.probed:
+                self.polish.probed = True
+                self.probe_edges(pop, ctx)
+                if self.probes:
+                    return
+            if self.polish.may_walk():
+                self.polish.walk()
         if self.polish is None or self.polish.done() or self.polish.overtaken(pop):
             self.polish = self.begin(pop, ctx)
             if self.polish is None:
