@@ -750,13 +750,124 @@ def test_an_edge_probe_brackets_the_edge_and_ignores_a_rise_or_the_sections_end(
             if y is None:
                 break
             obj, feasible = objective(y[0])
-            probe.record(y, member("p", space.from_road(y), obj, feasible))
+            probe.record(y, None if obj is None else member("p", space.from_road(y), obj, feasible))
         assert probe.finished
         return probe
 
-    wall = run(lambda s: (24.7, s <= edge))
+    asked: list[float] = []
+
+    def wall_at_edge(s: float) -> tuple[float, bool]:
+        asked.append(s)
+        return 24.7, s <= edge
+
+    wall = run(wall_at_edge)
     assert wall.at_edge and edge - 0.01 * length <= wall.x[0] <= edge
+    assert len(asked) <= 8  # three doublings and four halvings, not a scan at the least step
     rise = run(lambda s: (24.7 + 5 * (s > edge), True))
     assert not rise.at_edge and edge - 0.01 * length <= rise.x[0] <= edge
+    # the objective rises before the plans turn infeasible: the edge is a rise, not a wall
+    rise_then_wall = run(lambda s: (24.7 + 5 * (s > edge), s <= edge + 0.05 * length))
+    assert not rise_then_wall.at_edge and edge - 0.01 * length <= rise_then_wall.x[0] <= edge
     flat = run(lambda s: (24.7, True))
     assert not flat.at_edge and flat.x[0] == pytest.approx(hi[0])
+    refused = run(lambda s: (24.7, True) if s <= edge else (None, None))
+    assert refused.at_edge and edge - 0.01 * length <= refused.x[0] <= edge
+
+
+def _edge_polish_dial(space: ParamSpace):
+    """Like ``_edge_dial``, but the plateau's edge only ties it: at stop 1 in 80-90% of its
+    section, w1 from 17 up is 24.7 + w2; below 85% with w1 in 17-20 it is 22.9 + w2. The probes
+    end on the edge (stop 1 near 90%, then w1 = 17) and only a polish from there, a step of
+    stop 1 back, finds the better plans."""
+    lo, hi = space.road_bounds()
+
+    def along(x: list[float]) -> float:
+        return (space.to_road(x)[0] - lo[0]) / (hi[0] - lo[0])
+
+    def dial(x: list[float]) -> tuple[float, bool]:
+        a, (w1, w2) = along(x), space.to_road(x)[2:4]
+        if a < 0.8:
+            return 24.7 + w2, True
+        if a <= 0.9 and w1 >= 17:
+            return (22.9 if a < 0.85 and w1 <= 20 else 24.7) + w2, True
+        return 24.7 + w2, False
+
+    return dial, along
+
+
+def test_the_compass_polishes_from_the_edges_its_probes_find(space: ParamSpace) -> None:
+    """After the probes, the next polish starts at an edge they found (the plan beyond it
+    infeasible), and that polish, not the probes, reaches the better plans."""
+    from agents.search.compass import CompassImprover
+
+    lo, hi = space.road_bounds()
+    dial, along = _edge_polish_dial(space)
+    start = space.from_road(np.array([lo[0] + 0.3 * (hi[0] - lo[0]), (lo[1] + hi[1]) / 2, 10.0, 2.0, 3.0]))
+    ctx = FakeContext(space, dial, total=lambda x: 180.0 + x[4] + x[5] + 60 * along(x))
+    ctx.members = {"s": member("s", start, dial(start)[0]).model_copy(update={"total_time_min": 250.0})}
+    agent = CompassImprover()
+    edge_starts = []
+    for _ in range(250):
+        agent.step(ctx)
+        if agent.from_edge and agent.polish is not None and agent.polish.start.key not in edge_starts:
+            edge_starts.append(agent.polish.start.key)
+    assert edge_starts, "no polish started at an edge"
+    first = ctx.members[edge_starts[0]]
+    assert 0.85 <= along(first.params) <= 0.9 and first.params[4] == 17  # the stop's edge, w1 down
+    assert not dial([*first.params[:4], first.params[4] - 1, *first.params[5:]])[1]  # beyond: infeasible
+    best = ctx.population()[0]
+    assert best.objective_min == pytest.approx(24.9)
+    assert along(best.params) < 0.85
+
+
+def test_a_polish_off_the_best_plateau_probes_nothing(space: ParamSpace) -> None:
+    """A polish that stalls a minute above the run's best (another depot's) raises no wait and
+    probes no edge: the probes are for the plateau the run sits on."""
+    from agents.search.compass import CompassImprover
+
+    lo, hi = space.road_bounds()
+    dial, along = _edge_dial(space)
+    start = space.from_road(np.array([lo[0] + 0.3 * (hi[0] - lo[0]), (lo[1] + hi[1]) / 2, 10.0, 2.0, 3.0]))
+    ctx = FakeContext(space, dial, total=lambda x: 180.0 + x[4] + x[5] + 60 * along(x))
+    ctx.members = {"s": member("s", start, dial(start)[0]).model_copy(update={"total_time_min": 250.0})}
+    agent = CompassImprover()
+    agent.step(ctx)  # its polish begins at s
+    other = space.from_road(np.array([lo[0], lo[1], 30.0, 30.0, 1.0]))
+    ctx.members["o"] = member("o", other, 20.0)  # d1 at 20.0: the run's best, out of the dial's reach
+    agent.polished.add(ctx.members["o"])  # polished already: the compass stays on the d3 plateau
+    for _ in range(60):
+        agent.step(ctx)
+        assert not agent.probes
+    assert all(space.to_road(x)[2] != hi[2] for x in ctx.asked)  # no wait raised to its longest
+
+
+def test_a_stops_edge_is_kept_when_its_waits_probes_find_none_and_the_polish_resumes(
+    space: ParamSpace,
+) -> None:
+    """Stop 1 is feasible to 80% of its section whatever w1 (flat): the probe down w1 from the
+    stop's edge runs to w1's least with no edge, and the stop's edge itself becomes a polish's
+    start, its waits walked first; after the edges' polishes, the polish that probed resumes."""
+    from agents.search.compass import CompassImprover, Polish
+
+    lo, hi = space.road_bounds()
+    length = hi[0] - lo[0]
+
+    def dial(x: list[float]) -> tuple[float, bool]:
+        r = space.to_road(x)
+        return 24.7 + r[3], bool(r[0] <= lo[0] + 0.8 * length)
+
+    ctx = FakeContext(space, dial)
+    start = space.from_road(np.array([lo[0] + 0.3 * length, lo[1], 10.0, 2.0, 3.0]))
+    ctx.members = {"s": member("s", start, dial(start)[0])}
+    agent = CompassImprover()
+    first = np.array([0.1 * length, 0.1 * (hi[1] - lo[1]), 4.0, 4.0])
+    agent.polish = Polish(ctx.members["s"], space.to_road(start), first, np.array([0.005, 0.005, 1.0, 1.0]))
+    assert agent.probe_edges(ctx.population(), ctx)
+    while agent.probes:
+        agent.step_probes(ctx)
+    stop_edges = [(m, walk) for m, walk in agent.edges if space.to_road(m.params)[0] > lo[0] + 0.7 * length]
+    assert stop_edges and all(walk for _, walk in stop_edges)
+    assert all(space.to_road(m.params)[2] == hi[2] for m, _ in stop_edges)  # w1 raised, never lowered
+    interrupted = agent.resume = agent.polish
+    served = [agent.begin(ctx.population(), ctx) for _ in range(len(agent.edges) + 1)]
+    assert served[-1] is interrupted and all(p is not interrupted for p in served[:-1])

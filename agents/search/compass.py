@@ -40,9 +40,10 @@ feasible plan, from its least infeasible one), the depot just polished last (``b
 A polish that stalls on the run's best plateau first probes that plateau's edges
 (``EdgeProbe``, ``CompassImprover.probe_edges``) and polishes from each edge where the plan
 turns infeasible. On scenario 2 the 24.7 plateau is flat in stop 1 and w1 wherever it is
-feasible (b2 at 10.86 km, w2 = 2, d3): 24.71 for stop 1 from 6.5 to 8.15 km and every w1, while
-the plans better than it (22.95-23.7) lie only where stop 1 is 8.3-8.6 km with w1 near 17, on
-the border of plans that drop targets (``bench.landscape``). A polish that reached the plateau
+feasible (b2 at 10.86 km, w2 = 2, d3): 24.71 for stop 1 from 6.5 to 8.0 km and every w1, while
+the plans better than it (22.95-23.7; two single cells at 24.1 and 24.5 aside) lie only where
+stop 1 is 8.3-8.6 km with w1 = 17, on the border of plans that drop targets
+(``bench/results/landscape_scenario2_plateau.md``). A polish that reached the plateau
 with stop 1 at 6.7 km has no step that improves, and its plateau walk (the waits) stays at
 24.71; with w1 raised to 50 (a tie), stop 1 is feasible out to 8.6 km, and from there w1 comes
 down to 17 (23.7), where the polish takes stop 1 back to 8.3 km (22.97). In lockstep, dev seeds
@@ -124,7 +125,8 @@ class Polish:
         self.scanned_at: np.ndarray | None = None  # where they were last tried
         self.walking = False  # a plateau walk: the waits alone, ties shorter in total move
         self.walked_from: float | None = None  # the objective where the last walk began
-        self.probed = False  # whether its plateau's edges were probed (at its first stall)
+        self.probed = False  # whether its plateau's edges were probed
+        self.at = start  # the evaluation of the plan it stands on
 
     def overtaken(self, pop: list[Member]) -> bool:
         """Whether another agent has found a better feasible plan of this depot than the
@@ -230,7 +232,9 @@ class EdgeProbe:
     (``reached``, the origin when no step tied), kept only where a plan beyond it was
     infeasible (``at_edge``): that is where the constraints bind; a probe that runs to the
     range's end, or stops where the objective rises, found no edge of the feasible region.
-    ``then``: the waits to probe next, downwards, from the edge found."""
+    ``then``: the waits to probe next, downwards, from the edge found; ``parent``: the stop's
+    probe whose edge this one started from (that edge is kept when none of its waits' probes
+    finds one)."""
 
     def __init__(
         self,
@@ -242,11 +246,14 @@ class EdgeProbe:
         step: float,
         least: float,
         then: tuple[int, ...] = (),
+        parent: EdgeProbe | None = None,
     ) -> None:
         self.x, self.value, self.gene, self.sign = x.copy(), value, gene, sign
-        self.step, self.least, self.then = step, least, then
+        self.step, self.least, self.then, self.parent = step, least, then, parent
         self.growing, self.finished, self.at_edge = True, False, False
         self.reached: Member = origin
+        self.open = 0  # of a stop's probe: its waits' probes still under way
+        self.found = False  # and whether one of them found an edge
 
     def candidate(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray | None:
         """The next plan to try, or None when the probe is over (the bracket is below its least,
@@ -269,10 +276,10 @@ class EdgeProbe:
                 self.step *= 2
             else:
                 self.step /= 2
-        else:
-            self.at_edge |= m is None or not m.feasible
+        else:  # the bracket ends here (a step clipped at a bound is the shorter one)
+            self.at_edge = m is None or not m.feasible
             self.growing = False
-            self.step /= 2
+            self.step = min(self.step, abs(y[self.gene] - self.x[self.gene])) / 2
         if not self.growing and self.step < self.least:
             self.finished = True
 
@@ -287,6 +294,7 @@ class CompassImprover:
         self.edges: list[tuple[Member, bool]] = []  # the edges found, polishes to come (walk first?)
         self.from_edge = False  # whether the current polish started at an edge (it probes none)
         self.probed_from: set[str] = set()  # the edges the waits' probes started from
+        self.resume: Polish | None = None  # the polish the edges' polishes interrupted
 
     @staticmethod
     def starts(pop: list[Member]) -> list[Member]:
@@ -334,6 +342,10 @@ class CompassImprover:
                     edge.walk()
                 return edge
         self.from_edge = False
+        if self.resume is not None:  # then the rest of the polish that probed them
+            r, self.resume = self.resume, None
+            if not r.done() and not r.overtaken(pop):
+                return r
         starts = self.starts(pop)
         if self.polish is not None:
             d, bar = self.polish.x[-1], self.polish.value - OVERTAKEN_MIN
@@ -344,17 +356,19 @@ class CompassImprover:
                 return Polish(m, ctx.space.to_road(m.params), first, least)
         return None
 
-    def probe_edges(self, pop: list[Member], ctx: Context) -> None:
-        """At the first stall of a polish on the run's best plateau (within TIE_OBJ_MIN of the
-        best feasible plan) that did not start at an edge itself: from its plan with the waits
+    def probe_edges(self, pop: list[Member], ctx: Context) -> bool:
+        """At a stall of a polish on the run's best plateau (within TIE_OBJ_MIN of the best
+        feasible plan) that did not start at an edge itself: from its plan with the waits
         raised to their longest where that ties (``slack``), a probe along each stop either way
-        and down each raised wait; from each stop's edge, a probe down each raised wait."""
+        and down each raised wait; from each stop's edge, a probe down each raised wait.
+        Whether it probes (once a polish; measured in lockstep dev seed 100, the slack and the
+        probes took 31 evaluations on scenario 2, 15 and 3 on scenario 3, none on scenario 1)."""
         p = self.polish
         best = next((m for m in pop if m.feasible), None)
         if p is None or self.from_edge or best is None or p.value > penalised(best) + TIE_OBJ_MIN:
-            return
+            return False
         origin, x, raised = self.slack(p, ctx)
-        self.probed_from = set()
+        self.probed_from = {origin.key}
         lo, hi = ctx.space.road_bounds()
         length = hi[:2] - lo[:2]
         self.probes = [
@@ -372,36 +386,40 @@ class CompassImprover:
             for sign in (1.0, -1.0)
             if length[g] > 0
         ]
-        self.probed_from.add(origin.key)
         self.probes += [EdgeProbe(origin, x, p.value, g, -1.0, WAIT_STEP, 1.0) for g in raised]
+        return True
 
     @staticmethod
     def slack(p: Polish, ctx: Context) -> tuple[Member, np.ndarray, tuple[int, ...]]:
         """The polish's plan with w1, w2 or both at their longest, the most of them that ties
-        its objective (three plans, one batch): its evaluation, road coordinates and the waits
-        raised. A longer wait leaves the UAV a longer landing window, so on a plateau flat in a
-        wait the plan stays feasible the farthest along the stops with that wait at its longest
-        (scenario 2: stop 1 is feasible out to 8.6 km with w1 from 17 up, to 8.15 km with
-        w1 = 2); a probe down the wait then finds its shortest there."""
+        its objective (up to three plans, one batch): its evaluation, road coordinates and the
+        waits raised. A longer wait leaves the UAV a longer landing window, so on a plateau flat
+        in a wait the plan stays feasible the farthest along the stops with that wait at its
+        longest (scenario 2, b2 at 10.86 km and w2 = 2: stop 1 is feasible out to 8.6 km with
+        w1 from 20 up, to 8.0 km with w1 = 2); a probe down the wait then finds its shortest
+        there. None ties: the polish's own plan, nothing raised."""
         space = ctx.space
         hi = space.road_bounds()[1]
-        raised = []
+        raised: list[tuple[tuple[int, ...], np.ndarray]] = []
         for genes in ((2, 3), (2,), (3,)):
             y = p.x.copy()
             y[list(genes)] = hi[list(genes)]
-            if not np.array_equal(y, p.x) and space.over_energy_mj(space.from_road(y)) <= 0.0:
-                raised.append((genes, y))
+            moved = tuple(g for g in genes if y[g] != p.x[g])
+            if not moved or any(np.array_equal(y, o) for _, o in raised):
+                continue
+            if space.over_energy_mj(space.from_road(y)) <= 0.0:
+                raised.append((moved, y))
         results = ctx.evaluate([space.from_road(y) for _, y in raised]) if raised else []
         for (genes, y), m in zip(raised, results, strict=True):  # the most raised first
             if m is not None and m.feasible and penalised(m) <= p.value + TIE_OBJ_MIN:
                 return m, y, genes
-        return p.start, p.x, ()
+        return p.at, p.x, ()
 
     def step_probes(self, ctx: Context) -> None:
-        """One plan of each probe under way, evaluated together. A finished probe at an edge
-        starts its probes down the raised waits, or (none raised, or a wait's probe) becomes a
-        polish's start: walking the waits first after a stop's probe, a whole poll after a
-        wait's."""
+        """One plan of each probe under way, evaluated together. A finished stop's probe at an
+        edge starts its probes down the raised waits; an edge of a wait's probe, or of a stop's
+        probe with no wait raised or whose waits' probes found none, becomes a polish's start
+        (``edges``): after a stop's probe its waits are walked first, after a wait's it polls."""
         space = ctx.space
         lo, hi = space.road_bounds()
         tries = [(pr, pr.candidate(lo, hi)) for pr in self.probes]
@@ -415,29 +433,35 @@ class CompassImprover:
             pr.record(y, m)
         for pr in [pr for pr in self.probes if pr.finished]:
             self.probes.remove(pr)
-            if not pr.at_edge:
-                continue
-            if pr.then:
-                if pr.reached.key in self.probed_from:  # two stops' probes ended at one plan
-                    continue
+            if pr.at_edge and pr.then and pr.reached.key not in self.probed_from:
                 self.probed_from.add(pr.reached.key)
+                pr.open = len(pr.then)
                 self.probes += [
-                    EdgeProbe(pr.reached, pr.x, pr.value, g, -1.0, WAIT_STEP, 1.0) for g in pr.then
+                    EdgeProbe(pr.reached, pr.x, pr.value, g, -1.0, WAIT_STEP, 1.0, parent=pr) for g in pr.then
                 ]
-            else:
+                continue
+            if pr.at_edge and not pr.then:
                 self.edges.append((pr.reached, pr.gene < 2))
+            up = pr.parent
+            if up is not None:
+                up.open -= 1
+                up.found |= pr.at_edge
+                if up.open == 0 and not up.found:  # the stop's edge, though no wait's
+                    self.edges.append((up.reached, True))
 
     def step(self, ctx: Context) -> None:
         pop = ctx.population()
         if self.probes:
-            self.step_probes(ctx)
+            if self.polish is not None and self.polish.overtaken(pop):  # its plateau is behind
+                self.probes = []
+            else:
+                self.step_probes(ctx)
             if not self.probes and self.edges:  # the edges go before the rest of the polish
-                self.polish = None
+                self.resume, self.polish = self.polish, None
             return
         if self.polish is not None and self.polish.stalled() and not self.polish.overtaken(pop):
             if not self.polish.probed:
-                self.polish.probed = True
-                self.probe_edges(pop, ctx)
+                self.polish.probed = self.probe_edges(pop, ctx)
                 if self.probes:
                     return
             if self.polish.may_walk():
@@ -468,6 +492,7 @@ class CompassImprover:
             delta = chunk[j][:GENES] - p.x[:GENES]
             moved = np.flatnonzero(np.abs(delta) > 1e-9)
             p.x, (p.value, p.total), p.pending = space.to_road(results[j].params), keys[j], []
+            p.at = results[j]
             p.last = _direction(delta)
             p.steps[moved] = np.minimum(2 * p.steps[moved], 2 * p.first[moved])
             p.spent = 0  # a polish ends MAX_EVALS evaluations after its last move
