@@ -48,7 +48,8 @@ with stop 1 at 6.7 km has no step that improves, and its plateau walk (the waits
 24.71; with w1 raised to 50 (a tie), stop 1 is feasible out to 8.6 km, and from there w1 comes
 down to 17 (23.7), where the polish takes stop 1 back to 8.3 km (22.97). In lockstep, dev seeds
 100-107, scenario 2's finals went from 2 of 8 within a minute of the best (the rest 24.0-24.8)
-to 8 of 8 (22.73-23.00).
+to 8 of 8 (22.73-23.00) with the probes' first version; the final one has 5 of 5 on 100-104
+(``bench/results/search_quality.md``).
 """
 
 from __future__ import annotations
