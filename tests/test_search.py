@@ -692,6 +692,16 @@ def test_compass_polishes_another_depot_before_a_slightly_better_plan_of_the_las
         assert agent.polish.start.params[6] == expected_depot, better
 
 
+def _plateau_start(space: ParamSpace, dial, along) -> FakeContext:
+    """A context over ``dial`` whose pool holds one d3 plan on the plateau: stop 1 at 30% of its
+    section, stop 2 midway, w1 = 10, w2 = 2; the UGV's total time grows with the waits and stop 1."""
+    lo, hi = space.road_bounds()
+    start = space.from_road(np.array([lo[0] + 0.3 * (hi[0] - lo[0]), (lo[1] + hi[1]) / 2, 10.0, 2.0, 3.0]))
+    ctx = FakeContext(space, dial, total=lambda x: 180.0 + x[4] + x[5] + 60 * along(x))
+    ctx.members = {"s": member("s", start, dial(start)[0]).model_copy(update={"total_time_min": 250.0})}
+    return ctx
+
+
 def _edge_dial(space: ParamSpace):
     """Scenario 2's 24.7 plateau in stop 1 and w1 (b2 and w2 held): 24.7 + w2 for stop 1 in the
     first 80% of its section whatever w1; in the next 10%, 24.7 + w2 from w1 = 21 up, 22.9 + w2
@@ -717,11 +727,8 @@ def test_compass_probes_the_plateaus_edge_and_walks_the_wait_down_from_it(space:
     out to that edge, and walks w1 down from there to 22.9."""
     from agents.search.compass import CompassImprover
 
-    lo, hi = space.road_bounds()
     dial, along = _edge_dial(space)
-    start = space.from_road(np.array([lo[0] + 0.3 * (hi[0] - lo[0]), (lo[1] + hi[1]) / 2, 10.0, 2.0, 3.0]))
-    ctx = FakeContext(space, dial, total=lambda x: 180.0 + x[4] + x[5] + 60 * along(x))
-    ctx.members = {"s": member("s", start, dial(start)[0]).model_copy(update={"total_time_min": 250.0})}
+    ctx = _plateau_start(space, dial, along)
     agent = CompassImprover()
     for _ in range(200):
         agent.step(ctx)
@@ -800,16 +807,13 @@ def test_the_compass_polishes_from_the_edges_its_probes_find(space: ParamSpace) 
     infeasible), and that polish, not the probes, reaches the better plans."""
     from agents.search.compass import CompassImprover
 
-    lo, hi = space.road_bounds()
     dial, along = _edge_polish_dial(space)
-    start = space.from_road(np.array([lo[0] + 0.3 * (hi[0] - lo[0]), (lo[1] + hi[1]) / 2, 10.0, 2.0, 3.0]))
-    ctx = FakeContext(space, dial, total=lambda x: 180.0 + x[4] + x[5] + 60 * along(x))
-    ctx.members = {"s": member("s", start, dial(start)[0]).model_copy(update={"total_time_min": 250.0})}
+    ctx = _plateau_start(space, dial, along)
     agent = CompassImprover()
     edge_starts = []
     for _ in range(250):
         agent.step(ctx)
-        if agent.from_edge and agent.polish is not None and agent.polish.start.key not in edge_starts:
+        if agent.polish is not None and agent.polish.from_edge and agent.polish.start.key not in edge_starts:
             edge_starts.append(agent.polish.start.key)
     assert edge_starts, "no polish started at an edge"
     first = ctx.members[edge_starts[0]]
@@ -827,9 +831,7 @@ def test_a_polish_off_the_best_plateau_probes_nothing(space: ParamSpace) -> None
 
     lo, hi = space.road_bounds()
     dial, along = _edge_dial(space)
-    start = space.from_road(np.array([lo[0] + 0.3 * (hi[0] - lo[0]), (lo[1] + hi[1]) / 2, 10.0, 2.0, 3.0]))
-    ctx = FakeContext(space, dial, total=lambda x: 180.0 + x[4] + x[5] + 60 * along(x))
-    ctx.members = {"s": member("s", start, dial(start)[0]).model_copy(update={"total_time_min": 250.0})}
+    ctx = _plateau_start(space, dial, along)
     agent = CompassImprover()
     agent.step(ctx)  # its polish begins at s
     other = space.from_road(np.array([lo[0], lo[1], 30.0, 30.0, 1.0]))

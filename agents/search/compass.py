@@ -128,6 +128,7 @@ class Polish:
         self.walked_from: float | None = None  # the objective where the last walk began
         self.probed = False  # whether its plateau's edges were probed
         self.at = start  # the evaluation of the plan it stands on
+        self.from_edge = False  # whether it started at an edge a probe found (it probes none)
 
     def overtaken(self, pop: list[Member]) -> bool:
         """Whether another agent has found a better feasible plan of this depot than the
@@ -293,7 +294,6 @@ class CompassImprover:
         self.polish: Polish | None = None
         self.probes: list[EdgeProbe] = []  # the edge probes under way
         self.edges: list[tuple[Member, bool]] = []  # the edges found, polishes to come (walk first?)
-        self.from_edge = False  # whether the current polish started at an edge (it probes none)
         self.probed_from: set[str] = set()  # the edges the waits' probes started from
         self.resume: Polish | None = None  # the polish the edges' polishes interrupted
 
@@ -337,12 +337,11 @@ class CompassImprover:
             m, walk_first = self.edges.pop(0)
             if m.key not in self.polished.keys:
                 self.polished.add(m)
-                self.from_edge = True
                 edge = Polish(m, ctx.space.to_road(m.params), first, least)
+                edge.from_edge = True
                 if walk_first:  # on the plateau: its waits are walked first
                     edge.walk()
                 return edge
-        self.from_edge = False
         if self.resume is not None:  # then the rest of the polish that probed them
             r, self.resume = self.resume, None
             if not r.done() and not r.overtaken(pop):
@@ -366,7 +365,7 @@ class CompassImprover:
         probes took 31 evaluations on scenario 2, 15 and 3 on scenario 3, none on scenario 1)."""
         p = self.polish
         best = next((m for m in pop if m.feasible), None)
-        if p is None or self.from_edge or best is None or p.value > penalised(best) + TIE_OBJ_MIN:
+        if p is None or p.from_edge or best is None or p.value > penalised(best) + TIE_OBJ_MIN:
             return False
         origin, x, raised = self.slack(p, ctx)
         self.probed_from = {origin.key}
