@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import sqlite3
+import time
 from pathlib import Path
 
 from population_store.protocol import Member, RunConfig
@@ -46,15 +47,17 @@ class SqliteStore(MemoryStore):
         self._commit()
 
     @classmethod
-    def create_or_open(cls, path: str | Path, config: RunConfig | None) -> SqliteStore:
+    def create_or_open(
+        cls, path: str | Path, config: RunConfig | None, now: float | None = None
+    ) -> SqliteStore:
         """Open an existing run (its recorded config wins), or create one with ``config``."""
         if Path(path).exists() and Path(path).stat().st_size > 0:
             existing = cls.read_config(path)
             if existing is not None:
-                return cls._load(path, existing)
+                return cls._load(path, existing, now)
         if config is None:
             raise FileNotFoundError(f"{path}: no run recorded here, and no settings to create one")
-        return cls(path, config)
+        return cls(path, config, now)
 
     @staticmethod
     def read_config(path: str | Path) -> RunConfig | None:
@@ -67,7 +70,7 @@ class SqliteStore(MemoryStore):
         return {k for (k,) in _rows(path, "SELECT kind FROM agents")}
 
     @classmethod
-    def _load(cls, path: str | Path, config: RunConfig) -> SqliteStore:
+    def _load(cls, path: str | Path, config: RunConfig, now: float | None = None) -> SqliteStore:
         self = cls.__new__(cls)
         MemoryStore.__init__(self, config)
         self.path = str(path)
@@ -79,7 +82,14 @@ class SqliteStore(MemoryStore):
         self.db.execute("BEGIN")
         meta = {k: json.loads(v) for k, v in self.db.execute("SELECT k, v FROM meta")}
         state = meta["state"]
-        self.started_at = state["started_at"]
+        # The run's clock counts the time a store served it: a run resumed after a day's pause
+        # goes on from its recorded elapsed time (its history's times, --max-minutes), not from
+        # when it was first created. A run recorded before the state kept it keeps its start.
+        if "elapsed_s" in state:
+            self.clock = time.time() if now is None else now
+            self.started_at = self.clock - state["elapsed_s"]
+        else:
+            self.started_at = state["started_at"]
         self.best_key = state["best_key"]
         self.last_improvement_eval = state["last_improvement_eval"]
         self.seq = state["seq"]
@@ -128,6 +138,7 @@ class SqliteStore(MemoryStore):
     def _save_meta(self) -> None:
         state = {
             "started_at": self.started_at,
+            "elapsed_s": self.elapsed(self.clock),
             "best_key": self.best_key,
             "last_improvement_eval": self.last_improvement_eval,
             "seq": self.seq,

@@ -87,6 +87,7 @@ class MemoryStore:
     def __init__(self, config: RunConfig, now: float | None = None) -> None:
         self.config = config
         self.started_at = time.time() if now is None else now
+        self.clock = self.started_at  # the latest time a command was given: what the run has used
         self.jobs: dict[int, JobState] = {}
         self.job_of_key: dict[str, int] = {}
         self.archive: dict[str, Member] = {}
@@ -142,6 +143,9 @@ class MemoryStore:
     def elapsed(self, now: float | None = None) -> float:
         return (time.time() if now is None else now) - self.started_at
 
+    def _seen(self, now: float) -> None:
+        self.clock = max(self.clock, now)
+
     # -- commands --------------------------------------------------------------------
     def submit(
         self, agent: str, kind: str, plans: list[tuple[str, list[float]]], priority: int = 0
@@ -196,6 +200,7 @@ class MemoryStore:
         return Job(job_id=job.job_id, key=job.key, params=job.params, attempt=job.attempt)
 
     def expire_leases(self, now: float) -> int:
+        self._seen(now)
         n = 0
         for job in self.jobs.values():
             if job.status == "leased" and job.lease_until < now:
@@ -222,6 +227,7 @@ class MemoryStore:
 
     def complete(self, job_id: int, key: str, evaluation: dict, now: float) -> Completion:
         """Record a job's result once; a repeat or a stray is acknowledged and ignored."""
+        self._seen(now)
         job = self.jobs.get(job_id)
         if job is None or job.key != key or evaluation.get("key") != key:
             return Completion(accepted=False, duplicate=False)
@@ -281,6 +287,7 @@ class MemoryStore:
 
     def check_stop(self, now: float) -> str | None:
         """Stop the run at convergence or a limit; returns the reason once stopped."""
+        self._seen(now)
         if self.stop_reason is None:
             c = self.config
             best = self.best()

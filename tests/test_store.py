@@ -237,6 +237,21 @@ def test_sqlite_resumes_the_run(tmp_path: Path) -> None:
     assert r.agents["nm-1"].asked == 2 and r.evaluations["b"]["objective_min"] == 2.0
 
 
+def test_a_resumed_runs_clock_goes_on_from_its_recorded_time_not_its_creation(tmp_path: Path) -> None:
+    """A run stopped at 40 s of search and resumed an hour later is at 40 s, not 3640 s: its
+    history's times and --max-minutes count the time a store served it."""
+    db = tmp_path / "run.db"
+    s = SqliteStore(db, _config(max_minutes=1.0), now=1000.0)
+    s.submit("nm-1", "nm", [("a", [1.0] * 7)])
+    job = s.lease("w1", now=1030.0)
+    s.complete(job.job_id, "a", _ev("a", 5.0), now=1040.0)
+    s.close()
+    r = SqliteStore.create_or_open(db, None, now=4640.0)
+    assert r.elapsed(4640.0) == pytest.approx(40.0)
+    assert r.check_stop(4650.0) is None  # 50 s of search: under the minute
+    assert r.check_stop(4661.0) == "max_minutes: 1 min"
+
+
 def test_sqlite_open_without_a_run_is_an_error(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="no run recorded"):
         SqliteStore.create_or_open(tmp_path / "none.db", None)
