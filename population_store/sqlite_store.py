@@ -84,7 +84,8 @@ class SqliteStore(MemoryStore):
         state = meta["state"]
         # The run's clock counts the time a store served it: a run resumed after a day's pause
         # goes on from its recorded elapsed time (its history's times, --max-minutes), not from
-        # when it was first created. A run recorded before the state kept it keeps its start.
+        # when it was first created. A run no store has served yet (just created by `ateams run`,
+        # its store starting) keeps its creation time: start-up counts.
         if "elapsed_s" in state:
             self.clock = time.time() if now is None else now
             self.started_at = self.clock - state["elapsed_s"]
@@ -138,13 +139,14 @@ class SqliteStore(MemoryStore):
     def _save_meta(self) -> None:
         state = {
             "started_at": self.started_at,
-            "elapsed_s": self.elapsed(self.clock),
             "best_key": self.best_key,
             "last_improvement_eval": self.last_improvement_eval,
             "seq": self.seq,
             "next_job_id": self.next_job_id,
             "stop_reason": self.stop_reason,
         }
+        if self.clock > self.started_at:  # served: a fresh run's clock runs from its creation
+            state["elapsed_s"] = self.elapsed(self.clock)
         self.db.execute("INSERT OR REPLACE INTO meta VALUES ('state', ?)", (json.dumps(state),))
 
     def _save_job(self, job: JobState) -> None:

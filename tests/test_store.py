@@ -239,7 +239,11 @@ def test_sqlite_resumes_the_run(tmp_path: Path) -> None:
 
 def test_a_resumed_runs_clock_goes_on_from_its_recorded_time_not_its_creation(tmp_path: Path) -> None:
     """A run stopped at 40 s of search and resumed an hour later is at 40 s, not 3640 s: its
-    history's times and --max-minutes count the time a store served it."""
+    history's times and --max-minutes count the time a store served it. A run no store has
+    served yet keeps its creation time (``ateams run`` creates it before its store starts)."""
+    fresh = tmp_path / "fresh.db"
+    SqliteStore(fresh, _config(), now=1000.0).close()
+    assert SqliteStore.create_or_open(fresh, None, now=1002.0).elapsed(1002.0) == pytest.approx(2.0)
     db = tmp_path / "run.db"
     s = SqliteStore(db, _config(max_minutes=1.0), now=1000.0)
     s.submit("nm-1", "nm", [("a", [1.0] * 7)])
