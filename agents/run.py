@@ -115,6 +115,16 @@ def run_team(
     interrupted = False
     try:
         router = team.start("router", ["router", "--listen", endpoint])
+        # The rest start beside the router, not once it listens: each process spends about half
+        # a second of CPU importing before it connects (retrying until the router answers), and
+        # the router's start-up overlaps theirs. Workers first: they are the scarce resource,
+        # and the first batch should find them ready rather than still importing OR-Tools
+        # behind the agents.
+        store = team.start("store", ["store", "--db", str(db), *bus])
+        for i in range(workers):
+            team.start(f"worker{i}", ["worker", "--evaluator", evaluator, *bus])
+        for kind in agent_kinds:
+            team.start(kind, ["agent", kind, *bus])
 
         def router_gone() -> str | None:
             code = router.poll()
@@ -140,13 +150,6 @@ def run_team(
                     done.set()
 
             _sub = session.declare_subscriber(Keys(run).stats, on_stats)
-            store = team.start("store", ["store", "--db", str(db), *bus])
-            # Workers first: they are the scarce resource, and the first batch should find them
-            # ready rather than still importing OR-Tools behind the agents.
-            for i in range(workers):
-                team.start(f"worker{i}", ["worker", "--evaluator", evaluator, *bus])
-            for kind in agent_kinds:
-                team.start(kind, ["agent", kind, *bus])
             said: dict[str, float] = {}  # a child that exited -> when it was said
             with Progress(enabled=progress) as show:
                 while not done.wait(0.5):
