@@ -72,7 +72,7 @@ class SqliteStore(MemoryStore):
     @classmethod
     def _load(cls, path: str | Path, config: RunConfig, now: float | None = None) -> SqliteStore:
         self = cls.__new__(cls)
-        MemoryStore.__init__(self, config)
+        MemoryStore.__init__(self, config, now)
         self.path = str(path)
         self.db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
         self.db.execute("PRAGMA journal_mode=WAL")

@@ -18,10 +18,11 @@ Rules (both backends keep them):
   result survives a crash; reopened on the same database, it resumes the run.
 - Convergence: a round is ``population_size`` completed evaluations; the run stops
   after ``rounds`` rounds in which no depot's best feasible objective improved by more
-  than 0.01 min, or at the evaluation or wall-time limit. Each depot has its own basin
-  (model note): on scenario 2 the improvers walked d2's best down to a 28.07 corner while
-  d3's, polished later, ends at 24.7; counting the overall best alone stopped two of three
-  asynchronous dev runs (seeds 100-102) before d3 got there.
+  than 0.01 min, or at the evaluation or time limit (minutes on the store's clock, which
+  counts the time a store served the run: a pause or a store's outage is not counted).
+  Each depot has its own basin (model note): on scenario 2 the improvers walked d2's best
+  down to a 28.07 corner while d3's, polished later, ends at 24.7; counting the overall
+  best alone stopped two of three asynchronous dev runs (seeds 100-102) before d3 got there.
 Not thread-safe: the service serialises calls with a lock.
 """
 
@@ -38,6 +39,8 @@ from population_store.ranking import (
     member_rank,
     sort_members,
 )
+
+CLOCK_SAVE_S = 1.0  # the store's clock is saved at least this often while it runs (check_stop)
 
 
 @dataclass
@@ -88,6 +91,7 @@ class MemoryStore:
         self.config = config
         self.started_at = time.time() if now is None else now
         self.clock = self.started_at  # the latest time a command was given: what the run has used
+        self.saved_clock = self.clock  # when check_stop last saved it
         self.jobs: dict[int, JobState] = {}
         self.job_of_key: dict[str, int] = {}
         self.archive: dict[str, Member] = {}
@@ -288,6 +292,10 @@ class MemoryStore:
     def check_stop(self, now: float) -> str | None:
         """Stop the run at convergence or a limit; returns the reason once stopped."""
         self._seen(now)
+        if self.clock - self.saved_clock >= CLOCK_SAVE_S:  # a resume loses at most this of it
+            self.saved_clock = self.clock
+            self._save_meta()
+            self._commit()
         if self.stop_reason is None:
             c = self.config
             best = self.best()

@@ -256,6 +256,29 @@ def test_a_resumed_runs_clock_goes_on_from_its_recorded_time_not_its_creation(tm
     assert r.check_stop(4661.0) == "max_minutes: 1 min"
 
 
+def test_the_time_served_after_the_last_result_survives_a_resume(tmp_path: Path) -> None:
+    """The store's housekeeping (check_stop, four times a second) saves its clock: a store
+    stopped 19 s after its last result resumes at 59 s, not at that result's 40 s. A run
+    created at a fake time and opened at another keeps to the fake clock (2 s from creation to
+    its first command; the pause before the reopening not counted)."""
+    db = tmp_path / "run.db"
+    s = SqliteStore(db, _config(), now=1000.0)
+    s.submit("nm-1", "nm", [("a", [1.0] * 7)])
+    s.complete(s.lease("w1", now=1030.0).job_id, "a", _ev("a", 5.0), now=1040.0)
+    for t in range(1041, 1060):
+        s.check_stop(float(t))
+    s.close()
+    r = SqliteStore.create_or_open(db, None, now=9000.0)
+    assert r.elapsed(9000.0) == pytest.approx(59.0)
+    r.close()
+    fresh = tmp_path / "fresh.db"
+    SqliteStore(fresh, _config(), now=1000.0).close()
+    f = SqliteStore.create_or_open(fresh, None, now=1002.0)
+    f.submit("nm-1", "nm", [("a", [1.0] * 7)])
+    f.close()
+    assert SqliteStore.create_or_open(fresh, None, now=1003.0).elapsed(1003.0) == pytest.approx(2.0)
+
+
 def test_sqlite_open_without_a_run_is_an_error(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="no run recorded"):
         SqliteStore.create_or_open(tmp_path / "none.db", None)

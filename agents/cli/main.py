@@ -164,7 +164,10 @@ TimeLimitOpt = Annotated[float | None, typer.Option("--time-limit", help="inner 
 BudgetOpt = Annotated[int | None, typer.Option(help="inner solver deterministic budget")]
 MaxEvalsOpt = Annotated[int | None, typer.Option(min=1, help="stop after this many evaluations")]
 SeedOpt = Annotated[int, typer.Option(min=0, help="the search's random seed")]
-MaxMinutesOpt = Annotated[float | None, typer.Option(help="stop after this many minutes")]
+MaxMinutesOpt = Annotated[
+    float | None,
+    typer.Option(help="stop after this many minutes of search (a resumed run's pause is not counted)"),
+]
 RouterOpt = Annotated[str | None, typer.Option(help="the router's endpoint (default: a free loopback port)")]
 
 
