@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import signal
 import socket
 import subprocess
@@ -14,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from population_store.bus import BusOptions, Keys, open_session, request
+from population_store.bus import CONNECT_ENV, BusOptions, Keys, open_session, request
 from population_store.protocol import ProtocolError, RunConfig, Stats, StopReply, StopRequest, decode
 from population_store.ranking import sort_members
 from population_store.sqlite_store import SqliteStore
@@ -22,6 +23,11 @@ from population_store.sqlite_store import SqliteStore
 log = logging.getLogger("ateams.run")
 
 AGENT_KINDS = ("constructor", "ga", "nm", "compass", "destroyer")
+ROUTER_WAIT_S = 20.0  # how long the team waits for its router to listen
+
+
+class TeamError(RuntimeError):
+    """A process the run cannot go on without exited before the run stopped."""
 
 
 def run_config(
@@ -59,6 +65,7 @@ class Team:
 
     procs: list[tuple[str, subprocess.Popen]] = field(default_factory=list)
     log_dir: Path | None = None
+    env: dict[str, str] = field(default_factory=dict)  # added to the children's environment
 
     def start(self, name: str, args: list[str]) -> subprocess.Popen:
         out = open(self.log_dir / f"{name}.log", "ab") if self.log_dir else subprocess.DEVNULL  # noqa: SIM115
@@ -68,6 +75,7 @@ class Team:
             stdout=out,
             stderr=subprocess.STDOUT,
             start_new_session=True,
+            env={**os.environ, **self.env},
         )
         self.procs.append((name, p))
         return p
@@ -109,7 +117,9 @@ def run_team(
     signal.signal(signal.SIGINT, _interrupt)
     endpoint = listen or f"tcp/127.0.0.1:{free_port()}"
     bus = ["--connect", endpoint, "--run", run]
-    team = Team(log_dir=out)
+    # The children start beside the router (below): they retry reaching it for as long as this
+    # process waits for it, so a router slow to start fails here, with its log named.
+    team = Team(log_dir=out, env={CONNECT_ENV: str(ROUTER_WAIT_S)})
     started = time.monotonic()
     print(f"run {run}: endpoint {endpoint}  (join with: --connect {endpoint} --run {run})", flush=True)
     interrupted = False
@@ -135,7 +145,7 @@ def run_team(
             )
 
         opts = BusOptions(connect=(endpoint,))
-        with open_session(opts, deadline_s=20, gone=router_gone) as session:
+        with open_session(opts, deadline_s=ROUTER_WAIT_S, gone=router_gone) as session:
             stats_box: dict[str, Stats] = {}
             done = threading.Event()
 
@@ -160,7 +170,11 @@ def run_team(
                     _say_exits(team, said, out, session, run)
                 if "last" in stats_box:
                     show.update(stats_box["last"], final=True)
-            store.wait(30)
+            code = store.wait(30)
+            if code != 0 and not done.is_set():
+                raise TeamError(
+                    f"the store exited (code {code}) before the run stopped: see {out / 'store.log'}"
+                )
     except KeyboardInterrupt:
         interrupted = True
         print("interrupted: stopping every process", file=sys.stderr)

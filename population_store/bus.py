@@ -7,6 +7,7 @@ Loopback and no multicast scouting by default; sessions are always opened with
 from __future__ import annotations
 
 import json
+import os
 import re
 import threading
 import time
@@ -22,6 +23,8 @@ from population_store.protocol import ProtocolError, decode, encode
 
 M = TypeVar("M", bound=BaseModel)
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+CONNECT_ENV = "ATEAMS_CONNECT_S"  # how long a process retries reaching its router
+CONNECT_S = 10.0
 
 
 ENDPOINT = re.compile(r"(tcp|udp|tls|quic|ws|unixsock-stream|unixpipe|serial)/\S+")
@@ -80,12 +83,29 @@ class BusOptions:
         return conf
 
 
+def connect_deadline_s() -> float:
+    """How long a process retries reaching its router: CONNECT_S, or $ATEAMS_CONNECT_S seconds.
+    ``ateams run`` starts its children beside the router, so it gives them as long as it waits
+    for the router itself: a router slow to start must not leave them out of retries."""
+    raw = os.environ.get(CONNECT_ENV)
+    if raw is None:
+        return CONNECT_S
+    try:
+        value = float(raw)
+    except ValueError:
+        value = -1.0
+    if not value > 0:
+        raise BusConfigError(f"{CONNECT_ENV}={raw!r}: expected a number of seconds above 0")
+    return value
+
+
 def open_session(
-    opts: BusOptions, deadline_s: float = 10.0, gone: Callable[[], str | None] | None = None
+    opts: BusOptions, deadline_s: float | None = None, gone: Callable[[], str | None] | None = None
 ) -> zenoh.Session:
-    """Open a session, retrying until the router answers or the deadline passes; ``gone``, if
-    given, says why there is no point in waiting (the router it started has exited)."""
-    end = time.monotonic() + deadline_s
+    """Open a session, retrying until the router answers or the deadline passes (by default
+    ``connect_deadline_s()``); ``gone``, if given, says why there is no point in waiting (the
+    router it started has exited)."""
+    end = time.monotonic() + (connect_deadline_s() if deadline_s is None else deadline_s)
     config = opts.config()
     while True:
         try:

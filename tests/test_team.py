@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from population_store.bus import BusOptions, Keys, open_session, request, request_retry
+from population_store.bus import BusConfigError, BusOptions, Keys, open_session, request, request_retry
 from population_store.protocol import (
     Member,
     PopulationRequest,
@@ -281,6 +281,59 @@ def test_a_session_gives_up_at_once_when_its_router_has_exited() -> None:
             BusOptions(connect=(endpoint,)), deadline_s=60, gone=lambda: "the router exited (code 1)"
         )
     assert time.monotonic() - t0 < 10, "it waited for the deadline"
+
+
+def test_how_long_a_session_retries_its_router_is_set_by_the_environment(monkeypatch) -> None:
+    """ATEAMS_CONNECT_S sets the retries' deadline (``ateams run`` gives its children, started
+    beside the router, as long as it waits itself); a value that is not seconds is named."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
+    monkeypatch.setenv("ATEAMS_CONNECT_S", "0.5")
+    t0 = time.monotonic()
+    with pytest.raises(ConnectionError, match="cannot reach a zenoh router"):
+        open_session(BusOptions(connect=(endpoint,)))
+    assert 0.5 <= time.monotonic() - t0 < 5, "the deadline was not the environment's"
+    monkeypatch.setenv("ATEAMS_CONNECT_S", "soon")
+    with pytest.raises(BusConfigError, match="ATEAMS_CONNECT_S='soon': expected a number of seconds"):
+        open_session(BusOptions(connect=(endpoint,)))
+
+
+def test_a_store_that_dies_under_ateams_run_is_an_error_not_an_empty_result(tmp_path: Path) -> None:
+    """The store killed mid-run: `ateams run` says which process died and where its log is, exits
+    1, writes no result and leaves no process behind (it exited 0 with stop_reason None). Its
+    children were started with the team's router deadline in their environment."""
+    endpoint, run, out = f"tcp/127.0.0.1:{free_port()}", "dies", tmp_path / "out"
+    p = start_sleep_run(endpoint, run, out, 100000, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+
+        def store_pid() -> int | None:
+            ps = subprocess.run(["pgrep", "-f", f"store --db {out}"], capture_output=True, text=True)
+            pids = [int(x) for x in ps.stdout.split()]
+            return pids[0] if pids else None
+
+        def evaluated() -> int:
+            try:
+                return (
+                    sqlite3.connect(out / "store.sqlite")
+                    .execute("SELECT count(*) FROM archive")
+                    .fetchone()[0]
+                )
+            except sqlite3.Error:
+                return 0
+
+        wait_for(lambda: store_pid() is not None and evaluated() >= 3, 60, "the store serving")
+        pid = store_pid()
+        environ = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+        assert b"ATEAMS_CONNECT_S=20.0" in environ
+        subprocess.run(["kill", "-9", str(pid)], check=True)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 1, err[-1500:]
+    assert f"the store exited (code -9) before the run stopped: see {out / 'store.log'}" in err
+    assert not (out / "result.json").exists()
+    ps = subprocess.run(["pgrep", "-af", f"--run {run}"], capture_output=True, text=True).stdout
+    assert [line for line in ps.splitlines() if "pgrep" not in line] == []
 
 
 def test_a_router_that_cannot_listen_says_so_and_exits(tmp_path: Path) -> None:

@@ -408,8 +408,19 @@ def run_cmd(
         _warn_unrepeatable(time_limit, max_minutes)
         result = lockstep_team(cfg, out, evaluator=evaluator)
     else:
-        result = run_team(cfg, out, workers, listen, evaluator=evaluator, resume=resume)
+        result = _team(run_team, cfg, out, workers, listen, evaluator=evaluator, resume=resume)
     _print_result(result, out)
+
+
+def _team(run_team: Any, *args: Any, **kwargs: Any) -> dict:
+    """``run_team``, a child that died under it said in one line (exit code 1), not a traceback."""
+    from agents.run import TeamError
+
+    try:
+        return run_team(*args, **kwargs)
+    except TeamError as exc:
+        print(f"ateams: error: {exc}", file=sys.stderr)
+        raise typer.Exit(1) from None
 
 
 def _warn_unrepeatable(time_limit: float | None, max_minutes: float | None) -> None:
@@ -485,7 +496,7 @@ def baseline_cmd(
         _warn_unrepeatable(time_limit, max_minutes)
         result = lockstep_team(cfg, out, ("baseline",), evaluator=evaluator)
     else:
-        result = run_team(cfg, out, workers, listen, evaluator=evaluator, agent_kinds=("baseline",))
+        result = _team(run_team, cfg, out, workers, listen, evaluator=evaluator, agent_kinds=("baseline",))
     _print_result(result, out)
 
 
