@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from population_store.bus import CONNECT_ENV, BusOptions, Keys, open_session, request
+from population_store.bus import CONNECT_ENV, BusOptions, Keys, connect_deadline_s, open_session, request
 from population_store.protocol import ProtocolError, RunConfig, Stats, StopReply, StopRequest, decode
 from population_store.ranking import sort_members
 from population_store.sqlite_store import SqliteStore
@@ -23,7 +23,7 @@ from population_store.sqlite_store import SqliteStore
 log = logging.getLogger("ateams.run")
 
 AGENT_KINDS = ("constructor", "ga", "nm", "compass", "destroyer")
-ROUTER_WAIT_S = 20.0  # how long the team waits for its router to listen
+ROUTER_WAIT_S = 20.0  # how long the team waits for its router to listen (or $ATEAMS_CONNECT_S if longer)
 
 
 class TeamError(RuntimeError):
@@ -104,6 +104,7 @@ def run_team(
     agent_kinds: tuple[str, ...] = AGENT_KINDS,
 ) -> dict:
     """Run a search to its end and write ``out/result.json``; return that result."""
+    wait_s = max(connect_deadline_s(), ROUTER_WAIT_S)  # a bad $ATEAMS_CONNECT_S: before anything is made
     out.mkdir(parents=True, exist_ok=True)
     db = out / "store.sqlite"
     if not resume:
@@ -119,7 +120,7 @@ def run_team(
     bus = ["--connect", endpoint, "--run", run]
     # The children start beside the router (below): they retry reaching it for as long as this
     # process waits for it, so a router slow to start fails here, with its log named.
-    team = Team(log_dir=out, env={CONNECT_ENV: str(ROUTER_WAIT_S)})
+    team = Team(log_dir=out, env={CONNECT_ENV: str(wait_s)})
     started = time.monotonic()
     print(f"run {run}: endpoint {endpoint}  (join with: --connect {endpoint} --run {run})", flush=True)
     interrupted = False
@@ -145,7 +146,7 @@ def run_team(
             )
 
         opts = BusOptions(connect=(endpoint,))
-        with open_session(opts, deadline_s=ROUTER_WAIT_S, gone=router_gone) as session:
+        with open_session(opts, deadline_s=wait_s, gone=router_gone) as session:
             stats_box: dict[str, Stats] = {}
             done = threading.Event()
 

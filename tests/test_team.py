@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import socket
 import sqlite3
 import subprocess
@@ -295,6 +296,16 @@ def test_how_long_a_session_retries_its_router_is_set_by_the_environment(monkeyp
     monkeypatch.setenv("ATEAMS_CONNECT_S", "soon")
     with pytest.raises(BusConfigError, match="ATEAMS_CONNECT_S='soon': expected a number of seconds"):
         open_session(BusOptions(connect=(endpoint,)))
+
+
+def test_ateams_run_refuses_a_bad_connect_deadline_before_it_creates_anything(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    env = {**os.environ, "ATEAMS_CONNECT_S": "-3"}
+    r = subprocess.run(
+        [*ATEAMS, "run", "--out", str(out)], capture_output=True, text=True, env=env, timeout=60
+    )
+    assert r.returncode == 2 and "ATEAMS_CONNECT_S='-3': expected a number of seconds above 0" in r.stderr
+    assert not out.exists()
 
 
 def test_a_store_that_dies_under_ateams_run_is_an_error_not_an_empty_result(tmp_path: Path) -> None:
