@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import sqlite3
-import time
 from pathlib import Path
 
 from population_store.protocol import Member, RunConfig
@@ -86,8 +85,7 @@ class SqliteStore(MemoryStore):
         # goes on from its recorded elapsed time (its history's times, --max-minutes), not from
         # when it was first created. A run no store has served yet (just created by `ateams run`,
         # its store starting) keeps its creation time: start-up counts.
-        if "elapsed_s" in state:
-            self.clock = time.time() if now is None else now
+        if "elapsed_s" in state:  # the clock (``now``, from MemoryStore) less the time served
             self.started_at = self.clock - state["elapsed_s"]
         else:
             self.started_at = state["started_at"]
