@@ -361,8 +361,6 @@ def run_cmd(
 
     Example (repeatable): ateams run --scenario scenario3 --seed 1 --max-evals 200 --lockstep
     """
-    from agents.run import run_team
-
     _logging("WARNING")  # a dropped bus message is said, beside the progress lines
     if resume and lockstep:
         raise fail("--resume continues an asynchronous run; a --lockstep run starts afresh")
@@ -408,13 +406,13 @@ def run_cmd(
         _warn_unrepeatable(time_limit, max_minutes)
         result = lockstep_team(cfg, out, evaluator=evaluator)
     else:
-        result = _team(run_team, cfg, out, workers, listen, evaluator=evaluator, resume=resume)
+        result = _team(cfg, out, workers, listen, evaluator=evaluator, resume=resume)
     _print_result(result, out)
 
 
-def _team(run_team: Any, *args: Any, **kwargs: Any) -> dict:
+def _team(*args: Any, **kwargs: Any) -> dict:
     """``run_team``, a child that died under it said in one line (exit code 1), not a traceback."""
-    from agents.run import TeamError
+    from agents.run import TeamError, run_team
 
     try:
         return run_team(*args, **kwargs)
@@ -474,8 +472,6 @@ def baseline_cmd(
 
     Example: ateams baseline --scenario scenario1 --workers 2 --seed 1 --out out-baseline
     """
-    from agents.run import run_team
-
     if (out / "store.sqlite").exists():
         raise fail(f"{out / 'store.sqlite'} already holds a run: choose another --out")
     cfg = _run_config(
@@ -496,7 +492,7 @@ def baseline_cmd(
         _warn_unrepeatable(time_limit, max_minutes)
         result = lockstep_team(cfg, out, ("baseline",), evaluator=evaluator)
     else:
-        result = _team(run_team, cfg, out, workers, listen, evaluator=evaluator, agent_kinds=("baseline",))
+        result = _team(cfg, out, workers, listen, evaluator=evaluator, agent_kinds=("baseline",))
     _print_result(result, out)
 
 
