@@ -261,8 +261,8 @@ def test_a_process_whose_unwinding_hangs_after_sigterm_is_ended_by_its_alarm() -
         "import threading, time\n"
         "from agents.process import exit_on_sigterm\n"
         "exit_on_sigterm(grace_s=1)\n"
-        "print('ready', flush=True)\n"
-        "try:\n"
+        "try:\n"  # 'ready' inside the try: a SIGTERM just after it must start the unwinding
+        "    print('ready', flush=True)\n"
         "    threading.Event().wait()\n"
         "finally:\n"
         "    while True:\n"
