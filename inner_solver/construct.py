@@ -91,8 +91,11 @@ def enumerate_skeletons(model: UAVModel) -> list[Skeleton]:
     rep_of = {i: reps[int(model.station[i])] for i in range(model.n) if ml.kind[i] in _LANDING}
 
     def finish(seq: list[int], node: int, start: int, mask: int) -> None:
-        if ml.kind[node] == Kind.STOP:  # ride home: T_UAV is this landing
-            out.append(Skeleton((*seq, END), start, (all_mask & ~mask).bit_count()))
+        if ml.kind[node] == Kind.STOP:
+            # Ride home (T_UAV is this landing), or fly a last sortie home: fill() may turn the
+            # ride into a flight, so the targets that sortie reaches count as reachable.
+            home = reach[(rep_of[node], END)]
+            out.append(Skeleton((*seq, END), start, (all_mask & ~(mask | home)).bit_count()))
             return
         if ml.kind[node] == Kind.RIDE and len(targets) > 0:
             return  # aboard with nothing flown since: riding home here gains nothing
@@ -193,10 +196,15 @@ def fill(model: UAVModel, route: list[int]) -> Filled | None:
                 sortie_energy[first : p + 1] = [acc] * (p + 1 - first)
                 acc, first = 0, p + 1
         t = pending[:, None]
-        add_e = fe[u[None, :], t] + fe[t, v[None, :]] - fe[u, v][None, :]
+        # A ride flies no energy; a target inserted into the ride home makes it a last sortie
+        # flown from the stop (every other ride is a ride into a ride node: no target fits there).
+        leg_e = np.where(model.ride[u, v], 0, fe[u, v])
+        add_e = fe[u[None, :], t] + fe[t, v[None, :]] - leg_e[None, :]
         add_t = tmat[u[None, :], t] + tmat[t, v[None, :]] - tmat[u, v][None, :]
         ok = (
-            ~model.ride[u, v][None, :]
+            (~model.ride[u, v] | (v == END))[None, :]
+            & model.allowed[u[None, :], t]
+            & model.allowed[t, v[None, :]]
             & (np.array(sortie_energy)[None, :] + add_e <= model.capacity)
             & (add_t <= np.array(room[1:])[None, :])
         )

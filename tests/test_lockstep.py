@@ -23,7 +23,7 @@ def _run(tmp: Path, name: str, seed: int, kinds: tuple[str, ...] = AGENT_KINDS, 
         seed=seed,
         population_size=6,
         max_evals=100,
-        **kw,
+        **{"rounds": 50, **kw},  # by default the evaluation budget, not convergence, ends the run
     )
     return lockstep_team(cfg, tmp / name, kinds, progress=False)
 
@@ -47,7 +47,18 @@ def test_a_seeded_lockstep_run_repeats_itself_and_uses_every_agent(tmp_path: Pat
     a = _run(tmp_path, "a", seed=4)
     # The same run from the CLI, in another interpreter with another hash seed: nothing may
     # depend on set or dict order that varies between processes.
-    args = ["--scenario", "scenario3", "--seed", "4", "--budget", "5", "--population-size", "6"]
+    args = [
+        "--scenario",
+        "scenario3",
+        "--seed",
+        "4",
+        "--budget",
+        "5",
+        "--population-size",
+        "6",
+        "--rounds",
+        "50",
+    ]
     cli = subprocess.run(
         [*ATEAMS, "run", "--lockstep", *args, "--max-evals", "100", "--out", str(tmp_path / "b")],
         capture_output=True,
