@@ -22,7 +22,7 @@ from population_store.sqlite_store import SqliteStore
 
 log = logging.getLogger("ateams.run")
 
-AGENT_KINDS = ("constructor", "ga", "nm", "compass", "destroyer")
+AGENT_KINDS = ("constructor", "ga", "nm", "compass", "sweep", "destroyer")
 ROUTER_WAIT_S = 20.0  # how long the team waits for its router to listen (or $ATEAMS_CONNECT_S if longer)
 
 

@@ -50,6 +50,7 @@ class AgentsSection(_Section):
     ga: int = Field(0, ge=0, le=16)
     nm: int = Field(0, ge=0, le=16)
     compass: int = Field(0, ge=0, le=16)
+    sweep: int = Field(0, ge=0, le=16)
     destroyer: int = Field(0, ge=0, le=16)
 
 

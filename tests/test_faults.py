@@ -201,7 +201,7 @@ def test_each_agent_killed_the_search_goes_on_and_a_restart_rejoins(tmp_path: Pa
     assert result["stop_reason"].startswith("max_evals")
     kinds = [a["kind"] for a in result["agents"].values()]
     assert sorted(kinds) == sorted(list(AGENT_KINDS) * 2)
-    asked = [a for a in result["agents"].values() if a["kind"] in ("ga", "nm", "compass")]
+    asked = [a for a in result["agents"].values() if a["kind"] in ("ga", "nm", "compass", "sweep")]
     assert all(a["evaluations_asked"] > 0 for a in asked)
     db = sqlite3.connect(out / "store.sqlite")
     keys_ = [k for (k,) in db.execute("SELECT key FROM archive")]

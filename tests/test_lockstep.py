@@ -74,7 +74,9 @@ def test_a_seeded_lockstep_run_repeats_itself_and_uses_every_agent(tmp_path: Pat
     assert _trace(a) != _trace(c)
     by_kind = _evaluated_by_kind(tmp_path / "a" / "store.sqlite")
     assert sum(by_kind.values()) == 100
-    assert all(by_kind[k] > 0 for k in ("constructor", "ga", "nm", "compass"))  # the improvers evaluated too
+    assert all(
+        by_kind[k] > 0 for k in ("constructor", "ga", "nm", "compass", "sweep")
+    )  # the improvers evaluated too
     assert len(a["population"]) < a["evaluations"]  # the destroyer removed members
     assert (tmp_path / "a" / "result.json").exists()
 

@@ -11,6 +11,7 @@ from agents.search import AGENTS, ParamSpace, to_remove
 from agents.search.constructor import Constructor
 from agents.search.ga import GAImprover
 from agents.search.nelder_mead import NelderMeadImprover
+from agents.search.sweep import POSITIONS, StopSweepImprover
 from inner_solver import canonical_plan
 from population_store.protocol import Member
 from population_store.ranking import sort_members
@@ -93,7 +94,7 @@ def in_bounds(space: ParamSpace, x: list[float]) -> bool:
 
 
 def test_registry_has_the_agents_and_the_baseline() -> None:
-    assert set(AGENTS) == {"constructor", "ga", "nm", "compass", "destroyer", "baseline"}
+    assert set(AGENTS) == {"constructor", "ga", "nm", "compass", "sweep", "destroyer", "baseline"}
     assert {AGENTS[k](0).kind for k in AGENTS} == set(AGENTS)
 
 
@@ -628,6 +629,11 @@ def test_local_searches_do_not_evaluate_plans_over_the_ugvs_energy(screened_spac
             agent.step(ctx)
         assert ctx.asked and all(space.over_energy_mj(x) == 0.0 for x in ctx.asked), agent.kind
         assert ctx.population()[0].objective_min < longer_waits(start)[0], agent.kind
+    # The sweep's waits run up to the bound, over the energy here: it asks only for plans within.
+    ctx = FakeContext(space, lambda x: (1.0, x[5] >= 40))
+    ctx.members = {"s": member("s", start, 1.0), **_stalled(space, ctx.capacity)}
+    StopSweepImprover().step(ctx)
+    assert ctx.asked and all(space.over_energy_mj(x) == 0.0 for x in ctx.asked)
 
 
 def test_compass_walks_a_plateau_to_its_edge_by_the_waits(space: ParamSpace) -> None:
@@ -873,3 +879,95 @@ def test_a_stops_edge_is_kept_when_its_waits_probes_find_none_and_the_polish_res
     interrupted = agent.resume = agent.polish
     served = [agent.begin(ctx.population(), ctx) for _ in range(len(agent.edges) + 1)]
     assert served[-1] is interrupted and all(p is not interrupted for p in served[:-1])
+
+
+def test_the_stop_sweep_reaches_a_basin_behind_infeasible_plans_at_its_least_feasible_wait(
+    space: ParamSpace,
+) -> None:
+    """Scenario 2's shape with the flown last sortie: near stop 2's section start, 0.4 min at
+    w2 = 8 and a minute worse per minute longer, shorter waits infeasible; farther out, 22 min
+    at w2 = 2. A plan at 22 has no step into the basin (w2 = 2 is infeasible there); the sweep
+    puts stop 2 along the section, finds the least feasible w2 at each point, and stops once
+    every member has been swept."""
+    lo, hi = space.road_bounds()
+
+    def two_basins(x: list[float]) -> tuple[float, bool]:
+        r = space.to_road(x)
+        if (r[1] - lo[1]) / (hi[1] - lo[1]) < 0.4:
+            return 0.4 + (r[3] - 8), bool(r[3] >= 8)
+        return 22.0 + (r[3] - 2), bool(r[3] >= 2)
+
+    start = space.from_road(np.array([(lo[0] + hi[0]) / 2, lo[1] + 0.9 * (hi[1] - lo[1]), 10.0, 2.0, 2.0]))
+    ctx = FakeContext(space, two_basins)
+    ctx.members = {"s": member("s", start, two_basins(start)[0]), **_stalled(space, ctx.capacity)}
+    agent = StopSweepImprover()
+    agent.step(ctx)
+    best = ctx.population()[0]
+    assert best.objective_min == pytest.approx(0.4) and space.to_road(best.params)[3] == 8
+    assert all(x[6] == 2.0 and in_bounds(space, x) for x in ctx.asked)
+    assert all(float(w).is_integer() for x in ctx.asked for w in x[4:6])
+    # Bisection: a handful of evaluations per position, not one per minute of wait.
+    assert len(ctx.asked) <= 2 * POSITIONS * 8
+    sizes = [len(ctx.asked)]
+    for _ in range(200):
+        agent.step(ctx)
+        sizes.append(len(ctx.asked))
+        if len(sizes) > 3 and sizes[-1] == sizes[-3]:
+            break
+    assert sizes[-1] == sizes[-3], "the sweep never ran out of members to sweep"
+
+
+def _stalled(space: ParamSpace, capacity: int) -> dict[str, Member]:
+    """An infeasible member evaluated a round after the others: the run has stalled."""
+    x = space.from_road(np.array([*space.road_bounds()[0][:4], 3.0]))
+    return {"late": member("late", x, 500.0, feasible=False, dropped=3, eval_index=100 + capacity)}
+
+
+def test_the_stop_sweep_waits_until_the_run_stalls(space: ParamSpace) -> None:
+    """Not before the first plans, nor while the run still comes a minute nearer its best
+    within a round; once it has not for a round, it sweeps."""
+    lo, _ = space.road_bounds()
+    start = space.from_road(np.array([lo[0], lo[1], 10.0, 10.0, 1.0]))
+    ctx = FakeContext(space, lambda x: (1.0, True))
+    agent = StopSweepImprover()
+    ctx.members = {"s": member("s", start, 1.0, eval_index=3)}
+    agent.step(ctx)
+    assert ctx.asked == []  # before the warm-up
+    ctx.members = {
+        "s": member("s", start, 1.0, eval_index=100),
+        "t": member("t", start, 3.0, eval_index=50),  # two minutes worse: not within a minute
+        "late": member("late", start, 9.0, eval_index=100 + ctx.capacity - 1),
+    }
+    agent.step(ctx)
+    assert ctx.asked == []  # came within a minute of its best less than a round ago
+    ctx.members["late"] = member("late", start, 9.0, eval_index=100 + ctx.capacity)
+    agent.step(ctx)
+    assert ctx.asked
+
+
+def test_the_stop_sweep_dials_up_to_the_longest_wait_within_the_ugvs_energy(
+    screened_space: ParamSpace,
+) -> None:
+    """On scenario 1 a long wait can be over the UGV's energy: where the member's wait is
+    infeasible, the sweep's upper probe is the longest wait within it, not the bound."""
+    space = screened_space
+    lo, hi = space.road_bounds()
+    start = space.from_road(np.array([lo[0], lo[1], 50.0, 2.0, 1.0]))  # d1, w1 = 50
+
+    def within(s2: float, w2: float) -> bool:
+        return space.over_energy_mj(space.from_road(np.array([lo[0], s2, 50.0, w2, 1.0]))) == 0.0
+
+    positions = [float(s2) for s2 in np.linspace(lo[1], hi[1], POSITIONS)][1:]  # the first is its own
+    assert any(within(s2, 10) and not within(s2, 50) for s2 in positions)  # what this test is about
+
+    def from_ten(x: list[float]) -> tuple[float, bool]:
+        return float(x[5]), bool(x[5] >= 10)
+
+    ctx = FakeContext(space, from_ten)
+    ctx.members = {"s": member("s", start, 2.0), **_stalled(space, ctx.capacity)}
+    StopSweepImprover().step(ctx)
+    assert all(space.over_energy_mj(x) == 0.0 for x in ctx.asked)
+    # Every stop-2 position where w2 = 10 is within the energy gets its least feasible wait.
+    expected = {round(s2, 6) for s2 in positions if within(s2, 10)}
+    found = {round(float(space.to_road(x)[1]), 6) for x in ctx.asked if x[5] == 10}
+    assert expected and found == expected

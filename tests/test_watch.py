@@ -41,7 +41,7 @@ def test_watch_once_and_live(tmp_path: Path) -> None:
         out = once.stdout
         assert f"run {run}" in out and "best " in out and "population (best" in out
         assert "│  1 │" in out  # the first population row
-        for role in ("store", "worker", "constructor", "ga", "nm", "compass", "destroyer"):
+        for role in ("store", "worker", "constructor", "ga", "nm", "compass", "sweep", "destroyer"):
             assert role in out
         assert " watch       │     1 │" in out, out  # itself, once (its own token came twice)
         watch_cmd = " ".join([*ATEAMS, "watch", "--connect", endpoint, "--run", run])

@@ -293,7 +293,7 @@ def worker_cmd(
 @app.command("agent")
 @one_line_errors
 def agent_cmd(
-    kind: Annotated[str, typer.Argument(help="constructor, ga, nm, compass, destroyer or baseline")],
+    kind: Annotated[str, typer.Argument(help="constructor, ga, nm, compass, sweep, destroyer or baseline")],
     run: RunOpt,
     connect: ConnectOpt = [],  # noqa: B006
     listen: ListenOpt = [],  # noqa: B006

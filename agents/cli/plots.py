@@ -30,6 +30,7 @@ AGENT_COLOURS = {
     "ga": "tab:purple",
     "nm": "tab:brown",
     "compass": "tab:olive",
+    "sweep": "tab:cyan",
     "destroyer": "tab:gray",
 }
 

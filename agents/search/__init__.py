@@ -14,6 +14,7 @@ from agents.search.destroyer import Destroyer, to_remove
 from agents.search.ga import GAImprover
 from agents.search.nelder_mead import NelderMeadImprover
 from agents.search.space import ParamSpace
+from agents.search.sweep import StopSweepImprover
 from population_store.protocol import RunConfig
 
 AGENTS: dict[str, Callable[[int], Agent]] = {
@@ -21,6 +22,7 @@ AGENTS: dict[str, Callable[[int], Agent]] = {
     "ga": lambda seed: GAImprover(),
     "nm": lambda seed: NelderMeadImprover(),
     "compass": lambda seed: CompassImprover(),
+    "sweep": lambda seed: StopSweepImprover(),
     "destroyer": lambda seed: Destroyer(),
     "baseline": lambda seed: BaselineGA(seed),
 }

@@ -1,0 +1,137 @@
+"""Stop sweep: a stop moved along its whole section, its wait dialled to the least that is feasible.
+
+Why: the waits are a dial that lines the two ends up (model note), and moving a stop moves the
+wait that makes a plan feasible. Measured on scenario 2 with the warm start that flies the last
+sortie home (``bench/results/landscape_scenario2_zero.md``): at stop 1 8.2-8.6 km and stop 2
+8.4-9.1 km, w2 = 8 scores 0.38 min and w2 = 2-6 drops targets; the runs stalled at stop 2 10.86
+km, w2 = 2 (22.7), where a step of stop 2 toward the basin at w2 = 2 drops targets and no step of
+one or two genes reaches it. Along one wait the gap rises a minute per minute wherever the plan
+is feasible, so at each stop position the plan worth evaluating is the one with the least
+feasible wait.
+
+Once the run has stalled (a round without coming a minute nearer its best), a sweep takes a
+pool member (the best of each depot first, then others at random), and for
+each stop puts it at POSITIONS points spread over the section; at each it finds the least
+feasible whole-minute wait of that stop by bisection (about six evaluations): down from the
+member's wait where that is feasible, else up to the longest wait. Plans over the UGV's
+energy count as infeasible without an evaluation. The local searches then polish whatever the
+sweep found that beats their starting points.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents.search.base import Context, warmed_up
+from agents.search.space import DEPOT
+from population_store.protocol import Member
+
+POSITIONS = 6
+STALL_MIN = 1.0  # progress smaller than this (the comparison's tolerance) is a stalled run
+W = {0: 2, 1: 3}  # road coordinates: stop i's own wait
+
+
+class _Stopped(Exception):
+    """An evaluation came back None: rejected, or the run stopped."""
+
+
+class StopSweepImprover:
+    kind = "sweep"
+
+    def __init__(self) -> None:
+        self.swept: set[str] = set()
+
+    def starts(self, pop: list[Member], ctx: Context) -> list[Member]:
+        """Unswept feasible members: the best of each depot first, then the rest shuffled."""
+        todo = [m for m in pop if m.feasible and m.key not in self.swept]
+        firsts: dict[float, Member] = {}
+        for m in todo:
+            firsts.setdefault(m.params[DEPOT], m)
+        rest = [m for m in todo if m not in firsts.values()]
+        order = ctx.rng.permutation(len(rest))
+        return [*firsts.values(), *(rest[int(i)] for i in order)]
+
+    @staticmethod
+    def stalled(pop: list[Member], capacity: int) -> bool:
+        """Whether the run has gone a round (``capacity`` evaluations) since it first came within
+        a minute of its best: the sweep's evaluations leave the polishes fewer while they make
+        progress, and in lockstep on scenario 1 a sweep from the start ended runs sooner and
+        worse (median final 91.57 against 91.25 on dev seeds 100-104)."""
+        feasible = [m for m in pop if m.feasible]
+        if not feasible:
+            return False
+        best = feasible[0].objective_min
+        reached = min(m.eval_index for m in feasible if m.objective_min <= best + STALL_MIN)
+        return max(m.eval_index for m in pop) - reached >= capacity
+
+    def step(self, ctx: Context) -> None:
+        pop = ctx.population()
+        ready = warmed_up(pop) and self.stalled(pop, ctx.capacity)
+        starts = self.starts(pop, ctx) if ready else []
+        if not starts:
+            ctx.wait_for_change(2.0)
+            return
+        start = starts[0]
+        self.swept.add(start.key)
+        try:
+            self.sweep(start, ctx)
+        except _Stopped:
+            return
+
+    def sweep(self, start: Member, ctx: Context) -> None:
+        lo, hi = ctx.space.road_bounds()
+        base = ctx.space.to_road(start.params)
+        for stop in (1, 0):
+            for s in np.linspace(lo[stop], hi[stop], POSITIONS):
+                if abs(s - base[stop]) < 0.5 * (hi[stop] - lo[stop]) / POSITIONS:
+                    continue  # the member's own neighbourhood: the local searches' part
+                r = base.copy()
+                r[stop] = s
+                self.least_wait(r, W[stop], ctx)
+
+    def least_wait(self, r: np.ndarray, gene: int, ctx: Context) -> Member | None:
+        """The feasible plan with the least whole-minute wait ``gene`` at road point ``r``."""
+        lo, hi = ctx.space.road_bounds()
+        w_lo, w_hi = round(lo[gene]), round(hi[gene])
+        results: dict[int, Member | None] = {}
+
+        def feasible(w: int) -> bool:
+            x = r.copy()
+            x[gene] = w
+            plan = ctx.space.from_road(x)
+            if ctx.space.over_energy_mj(plan) > 0:
+                results[w] = None
+                return False
+            (m,) = ctx.evaluate([plan])
+            if m is None:
+                raise _Stopped
+            results[w] = m
+            self.swept.add(m.key)
+            return m.feasible
+
+        w0 = min(max(round(r[gene]), w_lo), w_hi)
+        top = self.longest_within_energy(r, gene, w0, w_hi, ctx)
+        if feasible(w0):
+            below, above = w_lo - 1, w0  # known infeasible (virtual), known feasible
+        elif top > w0 and feasible(top):
+            below, above = w0, top
+        else:
+            return None
+        while above - below > 1:
+            mid = (below + above) // 2
+            if feasible(mid):
+                above = mid
+            else:
+                below = mid
+        return results[above]
+
+    @staticmethod
+    def longest_within_energy(r: np.ndarray, gene: int, w0: int, w_hi: int, ctx: Context) -> int:
+        """The longest wait in [w0, w_hi] within the UGV's energy (w0 if none): waiting costs
+        the UGV energy, so on scenario 1 the longest wait is over it; no evaluation needed."""
+        for w in range(w_hi, w0, -1):
+            x = r.copy()
+            x[gene] = w
+            if ctx.space.over_energy_mj(ctx.space.from_road(x)) == 0:
+                return w
+        return w0
