@@ -971,3 +971,20 @@ def test_the_stop_sweep_dials_up_to_the_longest_wait_within_the_ugvs_energy(
     expected = {round(s2, 6) for s2 in positions if within(s2, 10)}
     found = {round(float(space.to_road(x)[1]), 6) for x in ctx.asked if x[5] == 10}
     assert expected and found == expected
+
+
+def test_the_stop_sweep_takes_the_best_unswept_member_of_each_depot(space: ParamSpace) -> None:
+    lo, _ = space.road_bounds()
+    plans = {
+        f"d{d:.0f}-{k}": member(
+            f"d{d:.0f}-{k}", space.from_road(np.array([lo[0], lo[1], 10.0, 10.0 + k, d])), 10 * d + k
+        )
+        for d in (1.0, 2.0)
+        for k in range(3)
+    }
+    plans["x"] = member("x", plans["d1-0"].params, 0.5, feasible=False, dropped=2)
+    agent = StopSweepImprover()
+    pop = sort_members(list(plans.values()))
+    assert [m.key for m in agent.starts(pop)] == ["d1-0", "d2-0"]
+    agent.swept |= {"d1-0", "d2-0", "d2-1"}
+    assert [m.key for m in agent.starts(pop)] == ["d1-1", "d2-2"]

@@ -10,11 +10,12 @@ is feasible, so at each stop position the plan worth evaluating is the one with 
 feasible wait.
 
 Once the run has stalled (a round without coming a minute nearer its best), a sweep takes a
-pool member (the best of each depot first, then others at random), and for
-each stop puts it at POSITIONS points spread over the section; at each it finds the least
-feasible whole-minute wait of that stop by bisection (about six evaluations): down from the
-member's wait where that is feasible, else up to the longest wait. Plans over the UGV's
-energy count as infeasible without an evaluation. The local searches then polish whatever the
+pool member (the best feasible member not swept yet: the run's best first, then down the
+ranking, each member once), and for each stop puts it at POSITIONS points spread over the
+section; at each it finds the least feasible whole-minute wait of that stop by bisection (about
+six evaluations): down from the member's wait where that is feasible, else up to the longest
+wait within the UGV's energy. Plans over the UGV's energy count as infeasible without an
+evaluation. The local searches then polish whatever the
 sweep found that beats their starting points.
 """
 
@@ -41,15 +42,14 @@ class StopSweepImprover:
     def __init__(self) -> None:
         self.swept: set[str] = set()
 
-    def starts(self, pop: list[Member], ctx: Context) -> list[Member]:
-        """Unswept feasible members: the best of each depot first, then the rest shuffled."""
-        todo = [m for m in pop if m.feasible and m.key not in self.swept]
+    def starts(self, pop: list[Member]) -> list[Member]:
+        """The best unswept feasible member of each depot, best first (a step sweeps the first:
+        the best feasible member not swept yet)."""
         firsts: dict[float, Member] = {}
-        for m in todo:
-            firsts.setdefault(m.params[DEPOT], m)
-        rest = [m for m in todo if m not in firsts.values()]
-        order = ctx.rng.permutation(len(rest))
-        return [*firsts.values(), *(rest[int(i)] for i in order)]
+        for m in pop:
+            if m.feasible and m.key not in self.swept:
+                firsts.setdefault(m.params[DEPOT], m)
+        return list(firsts.values())
 
     @staticmethod
     def stalled(pop: list[Member], capacity: int) -> bool:
@@ -67,7 +67,7 @@ class StopSweepImprover:
     def step(self, ctx: Context) -> None:
         pop = ctx.population()
         ready = warmed_up(pop) and self.stalled(pop, ctx.capacity)
-        starts = self.starts(pop, ctx) if ready else []
+        starts = self.starts(pop) if ready else []
         if not starts:
             ctx.wait_for_change(2.0)
             return
