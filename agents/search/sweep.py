@@ -15,8 +15,8 @@ ranking, each member once), and for each stop puts it at POSITIONS points spread
 section; at each it finds the least feasible whole-minute wait of that stop by bisection (about
 six evaluations): down from the member's wait where that is feasible, else up to the longest
 wait within the UGV's energy. Plans over the UGV's energy count as infeasible without an
-evaluation. The local searches then polish whatever the
-sweep found that beats their starting points.
+evaluation. The local searches then polish whatever the sweep found that beats their starting
+points.
 """
 
 from __future__ import annotations
