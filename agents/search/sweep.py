@@ -110,10 +110,9 @@ class StopSweepImprover:
             return m.feasible
 
         w0 = min(max(round(r[gene]), w_lo), w_hi)
-        top = self.longest_within_energy(r, gene, w0, w_hi, ctx)
         if feasible(w0):
             below, above = w_lo - 1, w0  # known infeasible (virtual), known feasible
-        elif top > w0 and feasible(top):
+        elif (top := self.longest_within_energy(r, gene, w0, w_hi, ctx)) > w0 and feasible(top):
             below, above = w0, top
         else:
             return None
