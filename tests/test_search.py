@@ -89,6 +89,17 @@ def screened_space() -> ParamSpace:
     return ParamSpace.of(load_scenario("scenario1"))
 
 
+def runs_out_of_work(agent: object, ctx: FakeContext, steps: int, idle: int) -> bool:
+    """Whether, within ``steps`` steps, ``idle`` steps in a row ask for no evaluation."""
+    sizes = [len(ctx.asked)]
+    for _ in range(steps):
+        agent.step(ctx)
+        sizes.append(len(ctx.asked))
+        if len(sizes) > idle and sizes[-1] == sizes[-1 - idle]:
+            return True
+    return False
+
+
 def in_bounds(space: ParamSpace, x: list[float]) -> bool:
     return bool(np.all(np.array(x) >= space.low - 1e-12) and np.all(np.array(x) <= space.high + 1e-12))
 
@@ -488,13 +499,7 @@ def test_compass_walks_down_to_the_feasible_edge_and_holds_the_depot(space: Para
     waits = [x[4:6] for x in ctx.asked]
     assert all(float(w).is_integer() for pair in waits for w in pair)
     # Once every starting point has been polished it waits instead of spending evaluations.
-    sizes = [len(ctx.asked)]
-    for _ in range(300):
-        agent.step(ctx)
-        sizes.append(len(ctx.asked))
-        if len(sizes) > 5 and sizes[-1] == sizes[-6]:
-            break
-    assert sizes[-1] == sizes[-6], "the compass never ran out of plans to polish"
+    assert runs_out_of_work(agent, ctx, steps=300, idle=5), "the compass never ran out of plans to polish"
 
 
 def test_compass_follows_an_edge_that_no_single_gene_step_improves(space: ParamSpace) -> None:
@@ -908,13 +913,7 @@ def test_the_stop_sweep_reaches_a_basin_behind_infeasible_plans_at_its_least_fea
     assert all(float(w).is_integer() for x in ctx.asked for w in x[4:6])
     # Bisection: a handful of evaluations per position, not one per minute of wait.
     assert len(ctx.asked) <= 2 * POSITIONS * 8
-    sizes = [len(ctx.asked)]
-    for _ in range(200):
-        agent.step(ctx)
-        sizes.append(len(ctx.asked))
-        if len(sizes) > 3 and sizes[-1] == sizes[-3]:
-            break
-    assert sizes[-1] == sizes[-3], "the sweep never ran out of members to sweep"
+    assert runs_out_of_work(agent, ctx, steps=200, idle=2), "the sweep never ran out of members to sweep"
 
 
 def _stalled(space: ParamSpace, capacity: int) -> dict[str, Member]:
