@@ -956,7 +956,9 @@ def test_the_stop_sweep_dials_up_to_the_longest_wait_within_the_ugvs_energy(
     def within(s2: float, w2: float) -> bool:
         return space.over_energy_mj(space.from_road(np.array([lo[0], s2, 50.0, w2, 1.0]))) == 0.0
 
-    positions = [float(s2) for s2 in np.linspace(lo[1], hi[1], POSITIONS)][1:]  # the first is its own
+    cell = (hi[1] - lo[1]) / POSITIONS
+    grid = StopSweepImprover.positions(lo[1], hi[1], 0)
+    positions = [float(s2) for s2 in grid if abs(s2 - lo[1]) >= cell / 2]  # not its own cell
     assert any(within(s2, 10) and not within(s2, 50) for s2 in positions)  # what this test is about
 
     def from_ten(x: list[float]) -> tuple[float, bool]:
@@ -970,6 +972,18 @@ def test_the_stop_sweep_dials_up_to_the_longest_wait_within_the_ugvs_energy(
     expected = {round(s2, 6) for s2 in positions if within(s2, 10)}
     found = {round(float(space.to_road(x)[1]), 6) for x in ctx.asked if x[5] == 10}
     assert expected and found == expected
+
+
+def test_successive_stop_sweeps_ask_new_positions_spread_over_the_section() -> None:
+    """Each sweep's grid is shifted from the ones before: eight sweeps leave no gap as wide as
+    a third of one grid's cell (with one fixed grid every sweep asked the same points)."""
+    grids = [StopSweepImprover.positions(2.0, 14.0, k) for k in range(8)]
+    cell = 12.0 / POSITIONS
+    assert all(len(g) == POSITIONS and g.min() > 2.0 and g.max() < 14.0 for g in grids)
+    assert np.allclose(np.diff(grids[0]), cell) and grids[0][0] == pytest.approx(2.0 + cell / 2)
+    points = np.sort(np.concatenate(grids))
+    assert len(np.unique(points.round(6))) == len(points)
+    assert np.diff(np.concatenate([[2.0], points, [14.0]])).max() < cell / 3
 
 
 def test_the_stop_sweep_takes_the_best_unswept_member_of_each_depot(space: ParamSpace) -> None:

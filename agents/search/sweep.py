@@ -12,9 +12,10 @@ feasible wait.
 Once the run has stalled (a round without coming a minute nearer its best), a sweep takes a
 pool member (the best feasible member not swept yet: the run's best first, then down the
 ranking, each member once), and for each stop puts it at POSITIONS points spread over the
-section; at each it finds the least feasible whole-minute wait of that stop by bisection (about
-six evaluations): down from the member's wait where that is feasible, else up to the longest
-wait within the UGV's energy. Plans over the UGV's energy count as infeasible without an
+section (each sweep's grid shifted from the last one's: see ``positions``); at each it finds
+the least feasible whole-minute wait of that stop by bisection (about six evaluations): down
+from the member's wait where that is feasible, else up to the longest wait within the UGV's
+energy. Plans over the UGV's energy count as infeasible without an
 evaluation. The local searches then polish whatever the sweep found that beats their starting
 points.
 """
@@ -28,6 +29,7 @@ from agents.search.space import DEPOT
 from population_store.protocol import Member
 
 POSITIONS = 6
+SHIFT = (5**0.5 - 1) / 2  # each sweep's grid moves by this fraction of its spacing (golden ratio)
 STALL_MIN = 1.0  # progress smaller than this (the comparison's tolerance) is a stalled run
 W = {0: 2, 1: 3}  # road coordinates: stop i's own wait
 
@@ -41,6 +43,17 @@ class StopSweepImprover:
 
     def __init__(self) -> None:
         self.swept: set[str] = set()
+        self.sweeps = 0  # members swept so far: the next grid's shift
+
+    @staticmethod
+    def positions(lo: float, hi: float, sweep: int) -> np.ndarray:
+        """Sweep ``sweep``'s POSITIONS points over a section [lo, hi]: cell centres first, then
+        each sweep's grid shifted by SHIFT of a cell (a low-discrepancy sequence), so that
+        successive sweeps ask new stop positions. Measured on scenario 2 (an asynchronous run,
+        dev seed 101): with one fixed grid eight sweeps asked stop 2 at the same five points,
+        none in the 0.7 km-wide basin (8.4-9.1 km) the grid's spacing of 1.4 km steps over."""
+        offset = (0.5 + sweep * SHIFT) % 1.0
+        return lo + (np.arange(POSITIONS) + offset) * (hi - lo) / POSITIONS
 
     def starts(self, pop: list[Member]) -> list[Member]:
         """The best unswept feasible member of each depot, best first (a step sweeps the first:
@@ -73,6 +86,7 @@ class StopSweepImprover:
             return
         start = starts[0]
         self.swept.add(start.key)
+        self.sweeps += 1
         try:
             self.sweep(start, ctx)
         except _Stopped:
@@ -82,7 +96,7 @@ class StopSweepImprover:
         lo, hi = ctx.space.road_bounds()
         base = ctx.space.to_road(start.params)
         for stop in (1, 0):
-            for s in np.linspace(lo[stop], hi[stop], POSITIONS):
+            for s in self.positions(lo[stop], hi[stop], self.sweeps - 1):
                 if abs(s - base[stop]) < 0.5 * (hi[stop] - lo[stop]) / POSITIONS:
                     continue  # the member's own neighbourhood: the local searches' part
                 r = base.copy()
