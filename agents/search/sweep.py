@@ -15,9 +15,8 @@ ranking, each member once), and for each stop puts it at POSITIONS points spread
 section (each sweep's grid shifted from the last one's: see ``positions``); at each it finds
 the least feasible whole-minute wait of that stop by bisection (about six evaluations): down
 from the member's wait where that is feasible, else up to the longest wait within the UGV's
-energy. Plans over the UGV's energy count as infeasible without an
-evaluation. The local searches then polish whatever the sweep found that beats their starting
-points.
+energy. Plans over the UGV's energy count as infeasible without an evaluation. The local
+searches then polish whatever the sweep found that beats their starting points.
 """
 
 from __future__ import annotations
@@ -86,17 +85,18 @@ class StopSweepImprover:
             return
         start = starts[0]
         self.swept.add(start.key)
-        self.sweeps += 1
+        grid, self.sweeps = self.sweeps, self.sweeps + 1
         try:
-            self.sweep(start, ctx)
+            self.sweep(start, grid, ctx)
         except _Stopped:
             return
 
-    def sweep(self, start: Member, ctx: Context) -> None:
+    def sweep(self, start: Member, grid: int, ctx: Context) -> None:
+        """Each stop of ``start`` at the points of sweep ``grid``'s positions, its wait dialled."""
         lo, hi = ctx.space.road_bounds()
         base = ctx.space.to_road(start.params)
         for stop in (1, 0):
-            for s in self.positions(lo[stop], hi[stop], self.sweeps - 1):
+            for s in self.positions(lo[stop], hi[stop], grid):
                 if abs(s - base[stop]) < 0.5 * (hi[stop] - lo[stop]) / POSITIONS:
                     continue  # the member's own neighbourhood: the local searches' part
                 r = base.copy()
