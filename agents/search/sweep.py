@@ -103,23 +103,19 @@ class StopSweepImprover:
                 r[stop] = s
                 self.least_wait(r, W[stop], ctx)
 
-    def least_wait(self, r: np.ndarray, gene: int, ctx: Context) -> Member | None:
-        """The feasible plan with the least whole-minute wait ``gene`` at road point ``r``."""
+    def least_wait(self, r: np.ndarray, gene: int, ctx: Context) -> None:
+        """Evaluate down to the feasible plan with the least whole-minute wait ``gene`` at road
+        point ``r`` (the store keeps what it finds; nothing is returned)."""
         lo, hi = ctx.space.road_bounds()
         w_lo, w_hi = round(lo[gene]), round(hi[gene])
-        results: dict[int, Member | None] = {}
 
         def feasible(w: int) -> bool:
-            x = r.copy()
-            x[gene] = w
-            plan = ctx.space.from_road(x)
+            plan = with_wait(r, gene, w, ctx)
             if ctx.space.over_energy_mj(plan) > 0:
-                results[w] = None
                 return False
             (m,) = ctx.evaluate([plan])
             if m is None:
                 raise _Stopped
-            results[w] = m
             self.swept.add(m.key)
             return m.feasible
 
@@ -129,22 +125,26 @@ class StopSweepImprover:
         elif (top := self.longest_within_energy(r, gene, w0, w_hi, ctx)) > w0 and feasible(top):
             below, above = w0, top
         else:
-            return None
+            return
         while above - below > 1:
             mid = (below + above) // 2
             if feasible(mid):
                 above = mid
             else:
                 below = mid
-        return results[above]
 
     @staticmethod
     def longest_within_energy(r: np.ndarray, gene: int, w0: int, w_hi: int, ctx: Context) -> int:
         """The longest wait in [w0, w_hi] within the UGV's energy (w0 if none): waiting costs
         the UGV energy, so on scenario 1 the longest wait is over it; no evaluation needed."""
         for w in range(w_hi, w0, -1):
-            x = r.copy()
-            x[gene] = w
-            if ctx.space.over_energy_mj(ctx.space.from_road(x)) == 0:
+            if ctx.space.over_energy_mj(with_wait(r, gene, w, ctx)) == 0:
                 return w
         return w0
+
+
+def with_wait(r: np.ndarray, gene: int, w: int, ctx: Context) -> list[float]:
+    """The plan of road point ``r`` with its wait ``gene`` set to ``w``."""
+    x = r.copy()
+    x[gene] = w
+    return ctx.space.from_road(x)
