@@ -407,7 +407,7 @@ class CompassImprover:
             moved = tuple(g for g in genes if y[g] != p.x[g])
             if not moved or any(np.array_equal(y, o) for _, o in raised):
                 continue
-            if space.over_energy_mj(space.from_road(y)) <= 0.0:
+            if space.road_within_energy(y):
                 raised.append((moved, y))
         results = ctx.evaluate([space.from_road(y) for _, y in raised]) if raised else []
         for (genes, y), m in zip(raised, results, strict=True):  # the most raised first
@@ -424,7 +424,7 @@ class CompassImprover:
         lo, hi = space.road_bounds()
         tries = [(pr, pr.candidate(lo, hi)) for pr in self.probes]
         tries = [(pr, y) for pr, y in tries if y is not None]
-        fits = [(pr, y) for pr, y in tries if space.over_energy_mj(space.from_road(y)) <= 0.0]
+        fits = [(pr, y) for pr, y in tries if space.road_within_energy(y)]
         for pr, y in tries:
             if all(pr is not q for q, _ in fits):
                 pr.record(y, None)
@@ -475,8 +475,8 @@ class CompassImprover:
         lo, hi = space.road_bounds()
         if not p.pending:
             p.pending = p.neighbours(lo, hi)
-            if space.over_energy_mj(space.from_road(p.x)) <= 0.0:  # a repair keeps them all
-                p.pending = [y for y in p.pending if space.over_energy_mj(space.from_road(y)) <= 0.0]
+            if space.road_within_energy(p.x):  # a repair keeps them all
+                p.pending = [y for y in p.pending if space.road_within_energy(y)]
             if not p.pending:
                 p.steps = p.steps / 2
                 return

@@ -79,6 +79,11 @@ class ParamSpace:
         x2, y2 = self.network.xy(RoadPos(self.stops[1].branch, float(r[1])))
         return self.clip(np.array([x1, y1, x2, y2, r[2], r[3], r[4]]))
 
+    def road_within_energy(self, r: np.ndarray) -> bool:
+        """Whether the plan at road coordinates ``r`` is within the UGV's energy: the local
+        searches and the sweep step along the road and screen each step before asking for it."""
+        return self.over_energy_mj(self.from_road(r)) <= 0.0
+
     def first_within_energy(self, plans: Iterable[list[float]]) -> list[float]:
         """The first of the plans within the UGV's energy, else the least over of them: the
         constructor and the GA improver draw again until a plan fits. ``plans`` is taken
