@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 from inner_solver.checker import check_route
 from inner_solver.evaluation import (
@@ -15,13 +16,13 @@ from inner_solver.evaluation import (
     UGVReport,
     UGVStop,
 )
-from inner_solver.plan import canonical_plan
+from inner_solver.plan import Plan, canonical_plan
 from inner_solver.replay import replay
 from inner_solver.routing import solve
-from inner_solver.uav_model import build_model
-from inner_solver.ugv import ugv_timeline
+from inner_solver.uav_model import UAVModel, build_model
+from inner_solver.ugv import UGVTimeline, ugv_timeline
 from scenarios.model import Scenario, SolverSettings
-from scenarios.targets import scenario_targets
+from scenarios.targets import TargetSpec, scenario_targets
 
 
 def evaluate(
@@ -34,10 +35,8 @@ def evaluate(
     """
     settings = settings or scenario.solver
     t0 = time.perf_counter()
-    plan = canonical_plan(scenario, params)
-    targets = scenario_targets(scenario)
-    ugv = ugv_timeline(scenario, plan, targets)
-    model = build_model(scenario, plan, ugv, targets, settings.copies)
+    prep = prepare(scenario, params, settings.copies)
+    plan, targets, ugv, model = prep.plan, prep.targets, prep.ugv, prep.model
     result = solve(model, settings)
     route = replay(scenario, plan, ugv, model, result.route)
     visited = [n.id for n in route if n.kind == "target"]
@@ -108,6 +107,26 @@ def evaluate(
             hit_safety_limit=result.hit_safety_limit,
         ),
     )
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """A plan's inputs to the UAV's solve: the canonical plan, the targets, the UGV's
+    timeline and the routing model built on them."""
+
+    plan: Plan
+    targets: list[TargetSpec]
+    ugv: UGVTimeline
+    model: UAVModel
+
+
+def prepare(scenario: Scenario, params: Sequence[float], copies: int) -> Prepared:
+    """Everything of an evaluation up to the solve, for ``evaluate`` and for the tests that
+    exercise the warm start or the solver on a plan's real model. Raises ParamError."""
+    plan = canonical_plan(scenario, params)
+    targets = scenario_targets(scenario)
+    ugv = ugv_timeline(scenario, plan, targets)
+    return Prepared(plan, targets, ugv, build_model(scenario, plan, ugv, targets, copies))
 
 
 def _last_landing(route: list[RouteNode]) -> float:

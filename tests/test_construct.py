@@ -4,23 +4,19 @@ from __future__ import annotations
 
 from inner_solver import evaluate
 from inner_solver.construct import route_feasible, warm_start
-from inner_solver.plan import canonical_plan, params_of_key
-from inner_solver.uav_model import END, Kind, build_model
-from inner_solver.ugv import ugv_timeline
+from inner_solver.evaluator import prepare
+from inner_solver.plan import params_of_key
+from inner_solver.uav_model import END, Kind, UAVModel
 from scenarios import load_scenario
-from scenarios.targets import scenario_targets
 
 # A scenario-3 plan near the best ones the searches find: its UAV route must fly its last
 # sortie home from stop 2 (riding home from there leaves targets behind).
 LAST_SORTIE_PLAN = "b1@347,b2@360,w10,w36,d2"
 
 
-def _model(name: str, key: str):
+def _model(name: str, key: str) -> UAVModel:
     scenario = load_scenario(name)
-    plan = canonical_plan(scenario, params_of_key(scenario, key))
-    targets = scenario_targets(scenario)
-    ugv = ugv_timeline(scenario, plan, targets)
-    return build_model(scenario, plan, ugv, targets, scenario.solver.copies)
+    return prepare(scenario, params_of_key(scenario, key), scenario.solver.copies).model
 
 
 def test_the_warm_start_can_fly_the_last_sortie_home_from_a_stop() -> None:
