@@ -115,7 +115,10 @@ def canonical_plan(scenario: Scenario, params: Sequence[float]) -> Plan:
     for name, w in (("w1", w1), ("w2", w2)):
         wr = round(w)
         if not wlo <= wr <= whi:
-            raise ParamError(f"params: {name} = {w:g} min is outside the wait range [{wlo:g}, {whi:g}]")
+            rounded = "" if wr == w else f" (rounds to {wr:g})"
+            raise ParamError(
+                f"params: {name} = {w:g} min{rounded} is outside the wait range [{wlo:g}, {whi:g}]"
+            )
         waits.append(int(wr))
     if depot != int(depot) or int(depot) not in (1, 2, 3):
         raise ParamError(f"params: depot = {depot:g} must be 1, 2 or 3")

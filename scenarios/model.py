@@ -19,7 +19,9 @@ BRANCHES: tuple[Branch, ...] = ("home", "b1", "b2")
 
 
 class _Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    # NaN and infinity pass every bound (a comparison with NaN is false): refused at load,
+    # with the field named, rather than evaluated into a "feasible" plan of nan kJ.
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 class UAVSettings(_Frozen):
@@ -162,6 +164,8 @@ class Scenario(_Frozen):
     def _wait_range(cls, v: tuple[float, float]) -> tuple[float, float]:
         if v[0] < 0 or v[1] < v[0]:
             raise ValueError(f"wait_min must be 0 <= low <= high, got {list(v)}")
+        if any(w != int(w) for w in v):
+            raise ValueError(f"wait_min must be whole minutes (a plan's waits are), got {list(v)}")
         return v
 
     @model_validator(mode="after")

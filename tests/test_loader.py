@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -11,6 +12,7 @@ from inner_solver import evaluate
 from scenarios import ScenarioError, load_scenario, scenario_targets
 from tests.conftest import FAST, YARD_TOML
 
+SCENARIO2 = load_scenario("scenario2").model_dump(mode="json")
 USER_TOML = YARD_TOML + "[uav]\ncapacity_kj = 300.0\n[solver]\nbudget = 5\n"
 
 
@@ -55,6 +57,18 @@ def test_json_dump_loads_back(tmp_path: Path) -> None:
         (USER_TOML.replace('id = "tower"', 'id = "b1:0"'), ".toml", "collide with road-target ids"),
         (USER_TOML.replace("budget = 5", "budget = 5\nbogus = 1"), ".toml", "field solver.bogus"),
         (USER_TOML.replace('name = "yard"', ""), ".toml", "field name: Field required"),
+        # NaN and infinity pass every bound unless refused (a plan once came out "feasible",
+        # with nan kJ of UAV energy, on an infinite UAV speed).
+        (USER_TOML.replace("capacity_kj = 300.0", "capacity_kj = inf"), ".toml", "field uav.capacity_kj"),
+        (USER_TOML.replace("capacity_kj = 300.0", "speed_mps = inf"), ".toml", "field uav.speed_mps"),
+        (json.dumps({**SCENARIO2, "ugv": {"capacity_mj": math.inf}}), ".json", "field ugv.capacity_mj"),
+        (USER_TOML.replace("b2 = [[1.0, -2.0]]", "b2 = [[nan, -2.0]]"), ".toml", "field roads.b2.0.0"),
+        (USER_TOML.replace("x_km = 4.0", "x_km = nan"), ".toml", "field targets.0.x_km"),
+        (
+            USER_TOML.replace('name = "yard"', 'name = "yard"\nwait_min = [2.5, 50]'),
+            ".toml",
+            "wait_min must be whole minutes",
+        ),
         (
             'name = "x"\n[roads]\nhome = [[0, 0], [1, 0]]\nb1 = [[3, 0]]\nb2 = [[1, -2]]\n',
             ".toml",

@@ -75,6 +75,7 @@ def test_a_bad_key_is_named(key: str, message: str) -> None:
     [
         ([4.99, 11.65, 14.70, 4.02, 1, 20, 1], "w1 = 1 min is outside the wait range [2, 50]"),
         ([4.99, 11.65, 14.70, 4.02, 20, 51, 1], "w2 = 51 min is outside the wait range [2, 50]"),
+        ([4.99, 11.65, 14.70, 4.02, 1.4, 20, 1], r"w1 = 1.4 min \(rounds to 1\) is outside the wait range"),
         ([4.99, 11.65, 14.70, 4.02, 20, 20, 0], "depot = 0 must be 1, 2 or 3"),
         ([4.99, 11.65, 14.70, 4.02, 20, 20, 1.5], "depot = 1.5 must be 1, 2 or 3"),
         ([3.0, 11.65, 14.70, 4.02, 20, 20, 1], "s1x = 3 is outside stop 1's range [3.897, 6.037] km"),
