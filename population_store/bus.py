@@ -75,12 +75,18 @@ class BusOptions:
             conf.insert_json5("connect/endpoints", json.dumps([DEFAULT_ROUTER]))
         if self.listen:
             conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
-        elif not self.config_file:
-            # Never the default (all interfaces): a client listens nowhere, a router on loopback.
+        elif not self.config_file or _default_listen(conf):
+            # Never zenoh's default (all interfaces), with or without a config file that leaves
+            # it out: a client listens nowhere, a router on loopback, unless configured.
             conf.insert_json5(
                 "listen/endpoints", json.dumps([DEFAULT_ROUTER] if self.mode == "router" else [])
             )
         return conf
+
+
+def _default_listen(conf: zenoh.Config) -> bool:
+    """Whether a config leaves ``listen/endpoints`` at zenoh's default (every interface)."""
+    return conf.get_json("listen/endpoints") == zenoh.Config().get_json("listen/endpoints")
 
 
 def connect_deadline_s() -> float:

@@ -158,3 +158,24 @@ def test_bus_settings_are_checked_before_connecting(tmp_path) -> None:
     msg = str(err.value)
     assert msg.startswith(f"zenoh config {bad}: line 1, column ") and "\n" not in msg and ".rs:" not in msg
     assert BusOptions(connect=("tcp/127.0.0.1:7447",), listen=("tls/localhost:7448",)).config()
+
+
+def test_nothing_listens_beyond_loopback_unless_a_config_says_where(tmp_path) -> None:
+    """A config file that leaves listen/endpoints out gets the loopback default too (it had
+    zenoh's default: a router on every interface); one that sets it keeps its own."""
+    import json
+
+    from population_store.bus import DEFAULT_ROUTER, BusOptions
+
+    bare = tmp_path / "bare.json5"
+    bare.write_text("{ }")
+    own = tmp_path / "own.json5"
+    own.write_text('{ listen: { endpoints: ["tcp/0.0.0.0:7999"] } }')
+
+    def listen(opts: BusOptions) -> object:
+        return json.loads(opts.config().get_json("listen/endpoints"))
+
+    assert listen(BusOptions(mode="router")) == [DEFAULT_ROUTER]
+    assert listen(BusOptions(config_file=bare, mode="router")) == [DEFAULT_ROUTER]
+    assert listen(BusOptions(config_file=bare)) == []
+    assert listen(BusOptions(config_file=own, mode="router")) == ["tcp/0.0.0.0:7999"]
