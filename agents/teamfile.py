@@ -5,28 +5,49 @@ from __future__ import annotations
 import os
 import tomllib
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+def _endpoints(v: list[str]) -> list[str]:
+    from population_store.bus import DEFAULT_ROUTER, ENDPOINT
+
+    for ep in v:
+        if not ENDPOINT.fullmatch(ep):
+            raise ValueError(f"endpoint {ep!r}: expected PROTOCOL/ADDRESS:PORT, e.g. {DEFAULT_ROUTER}")
+    return v
+
+
+def _config_file(v: Path | None) -> Path | None:
+    if v is not None and not v.is_file():
+        raise ValueError(f"zenoh config {v} does not exist")
+    return v
+
+
+# Checked when the file is read: a process started with a bad one exits at once, and the
+# launcher would restart it for ever (the endpoints, the config files and the scenario).
+Endpoints = Annotated[list[str], AfterValidator(_endpoints)]
+ConfigFile = Annotated[Path | None, AfterValidator(_config_file)]
+
+
 class BusSection(_Section):
     """How this file's processes reach the bus: endpoints, or a zenoh config file (TLS, auth)."""
 
-    connect: list[str] = ["tcp/127.0.0.1:7447"]
-    config: Path | None = None
+    connect: Endpoints = ["tcp/127.0.0.1:7447"]
+    config: ConfigFile = None
 
 
 class RouterSection(_Section):
     """A router on this machine; ``connect`` joins it to another machine's router."""
 
-    listen: list[str] = ["tcp/127.0.0.1:7447"]
-    connect: list[str] = []
-    config: Path | None = None
+    listen: Endpoints = ["tcp/127.0.0.1:7447"]
+    connect: Endpoints = []
+    config: ConfigFile = None
 
 
 class StoreSection(_Section):
@@ -43,6 +64,17 @@ class RunSection(_Section):
     seed: int = Field(0, ge=0)
     time_limit: float | None = Field(None, gt=0)
     budget: int | None = Field(None, ge=1)
+
+    @field_validator("scenario")
+    @classmethod
+    def _scenario(cls, v: str) -> str:
+        from scenarios import ScenarioError, load_scenario
+
+        try:
+            load_scenario(v)
+        except ScenarioError as exc:
+            raise ValueError(str(exc)) from None
+        return v
 
 
 class AgentsSection(_Section):
@@ -100,6 +132,10 @@ def load_team_file(path: Path) -> TeamFile:
         raw = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise TeamFileError(f"team file {str(path)!r} does not exist") from None
+    except OSError as exc:  # a folder, a file it may not read
+        raise TeamFileError(f"team file {str(path)!r}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise TeamFileError(f"{path}: not a text file (not UTF-8)") from None
     except tomllib.TOMLDecodeError as exc:
         raise TeamFileError(f"{path}: not valid TOML: {exc}") from None
     try:

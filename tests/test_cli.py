@@ -222,3 +222,11 @@ def test_report_on_a_file_that_is_not_a_result_says_so(tmp_path: Path) -> None:
         r = run("report", str(tmp_path / name))
         assert r.returncode == 2 and "Traceback" not in r.stderr
         assert f"{tmp_path / name}: not a result.json of ateams run" in r.stderr
+
+
+def test_launch_with_a_log_folder_it_cannot_make_is_one_line(tmp_path: Path) -> None:
+    team = tmp_path / "team.toml"
+    team.write_text('workers = 1\n[run]\nid = "x"\n')
+    r = run("launch", str(team), "--logs", "/proc/nope")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip().splitlines() == ["ateams: error: /proc/nope: No such file or directory"]

@@ -278,6 +278,10 @@ sys.exit(code)
         ('evaluator = "nope"\n[run]\nid = "x"\n', "field evaluator: unknown evaluator 'nope'"),
         ('[run]\nid = "x"\nseed = -1\n', "field run.seed: Input should be greater than or equal to 0"),
         ('[run]\nid = "a/b"\n', "field run.id: String should match pattern"),
+        ('[run]\nid = "x"\nscenario = "nope"\n', "field run.scenario: unknown scenario 'nope'"),
+        ('[bus]\nconnect = ["garbage"]\n[run]\nid = "x"\n', "field bus.connect: endpoint 'garbage'"),
+        ('[router]\nlisten = ["127.0.0.1"]\n[run]\nid = "x"\n', "field router.listen: endpoint"),
+        ('[bus]\nconfig = "no.json5"\n[run]\nid = "x"\n', "zenoh config no.json5 does not exist"),
     ],
 )
 def test_a_bad_team_file_is_one_clear_error(tmp_path: Path, text: str, needle: str) -> None:
@@ -290,3 +294,14 @@ def test_a_bad_team_file_is_one_clear_error(tmp_path: Path, text: str, needle: s
     with pytest.raises(TeamFileError, match=r"team\.toml: ") as err:
         load_team_file(p)
     assert needle in str(err.value)
+
+
+def test_a_team_file_that_is_a_folder_or_not_text_is_one_clear_error(tmp_path: Path) -> None:
+    from agents.teamfile import TeamFileError, load_team_file
+
+    with pytest.raises(TeamFileError, match="Is a directory"):
+        load_team_file(tmp_path)
+    p = tmp_path / "team.toml"
+    p.write_bytes(b"\xff\xfe[run]\n")
+    with pytest.raises(TeamFileError, match=r"team\.toml: not a text file"):
+        load_team_file(p)

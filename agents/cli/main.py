@@ -520,6 +520,7 @@ def watch_cmd(
 
 
 @app.command("launch")
+@one_line_errors
 def launch_cmd(
     team_file: Annotated[Path, typer.Argument(help="a team file, e.g. deploy/local.toml")],
     logs: Annotated[Path | None, typer.Option(help="write each process's log here")] = None,
