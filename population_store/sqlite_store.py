@@ -28,9 +28,46 @@ CREATE TABLE IF NOT EXISTS history (i INTEGER PRIMARY KEY AUTOINCREMENT, entry T
 """
 
 
+TABLES = {"meta", "jobs", "archive", "population", "agents", "history", "sqlite_sequence"}
+
+
+class StoreFileError(OSError):
+    """A database path that cannot hold a store: a folder, a missing folder, a file that is not
+    SQLite, another program's database (never written into). An OSError with the path as its
+    filename, so the CLI says it in one line as it does any file it cannot use."""
+
+    def __init__(self, path: str | Path, reason: str) -> None:
+        super().__init__(0, reason, str(path))
+
+
+def check_store_path(path: str | Path) -> None:
+    """Raise StoreFileError unless ``path`` can hold a store: a new file in a folder that
+    exists, or an SQLite database of this store's tables (an empty file counts as new)."""
+    p = Path(path)
+    if p.is_dir():
+        raise StoreFileError(p, "is a folder, not a database file")
+    if not p.parent.is_dir():
+        raise StoreFileError(p, f"its folder {p.parent} does not exist")
+    if not p.exists() or p.stat().st_size == 0:
+        return
+    try:
+        db = sqlite3.connect(f"file:{p}?mode=ro", uri=True)
+        try:
+            tables = {n for (n,) in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        finally:
+            db.close()
+    except sqlite3.Error as exc:
+        raise StoreFileError(p, f"not a store's database ({exc})") from None
+    if others := tables - TABLES:
+        raise StoreFileError(
+            p, f"not a store's database: it holds other tables ({', '.join(sorted(others))})"
+        )
+
+
 class SqliteStore(MemoryStore):
     def __init__(self, path: str | Path, config: RunConfig, now: float | None = None) -> None:
         """Create a new run; a database that already holds one is never overwritten."""
+        check_store_path(path)
         existing = self.read_config(path) if Path(path).exists() and Path(path).stat().st_size else None
         if existing is not None:
             raise FileExistsError(f"{path} already holds run {existing.run!r}; resume it or use another file")
@@ -50,6 +87,7 @@ class SqliteStore(MemoryStore):
         cls, path: str | Path, config: RunConfig | None, now: float | None = None
     ) -> SqliteStore:
         """Open an existing run (its recorded config wins), or create one with ``config``."""
+        check_store_path(path)
         if Path(path).exists() and Path(path).stat().st_size > 0:
             existing = cls.read_config(path)
             if existing is not None:
