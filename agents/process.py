@@ -15,7 +15,7 @@ import numpy as np
 import zenoh
 
 from agents.search import ParamSpace, make_agent
-from population_store.bus import BusOptions, Keys, open_session, request_retry
+from population_store.bus import JOIN_S, BusOptions, Keys, open_session, request_retry
 from population_store.protocol import (
     ConfigRequest,
     Control,
@@ -69,7 +69,7 @@ class BusContext:
     def __init__(self, session: zenoh.Session, run: str, kind: str, agent_id: str, seed: int) -> None:
         self.session, self.run, self.kind, self.agent_id = session, run, kind, agent_id
         self.keys = Keys(run)
-        self.config = request_retry(session, self.keys.config, ConfigRequest(run=run), RunConfig)
+        self.config = request_retry(session, self.keys.config, ConfigRequest(run=run), RunConfig, JOIN_S)
         self.scenario = Scenario.model_validate(self.config.scenario)
         self.space = ParamSpace.of(self.scenario)
         self.capacity = self.config.population_size

@@ -12,7 +12,7 @@ from collections.abc import Callable
 import zenoh
 
 from agents.process import exit_on_sigterm
-from population_store.bus import BusOptions, Keys, open_session, request_retry
+from population_store.bus import JOIN_S, BusOptions, Keys, open_session, request_retry
 from population_store.protocol import (
     CompleteReply,
     CompleteRequest,
@@ -130,7 +130,7 @@ def deliver(
     ever. If that is refused too, the job is left to its lease and the worker goes on."""
     while True:
         try:
-            return request_retry(session, keys.complete, req, CompleteReply, 600.0, stop=stop)
+            return request_retry(session, keys.complete, req, CompleteReply, stop=stop)
         except ProtocolError as exc:
             log.error("the store refused the result of job %d (%s): %s", req.job_id, req.key, exc)
             if req.evaluation.get("failed") or "internal error:" in str(exc):
@@ -152,7 +152,7 @@ def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: 
     keys = Keys(run)
     with open_session(opts) as session:
         _token = session.liveliness().declare_token(keys.alive("worker", worker_id))
-        config = request_retry(session, keys.config, ConfigRequest(run=run), RunConfig)
+        config = request_retry(session, keys.config, ConfigRequest(run=run), RunConfig, JOIN_S)
         evaluate = make_evaluator(evaluator, config.scenario)
         stop = threading.Event()
         work = threading.Event()  # set when the store announces new jobs, or the run stops
@@ -172,9 +172,7 @@ def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: 
         log.info("worker %s serving run %s (%s)", worker_id, run, evaluator)
         while not stop.is_set():
             if job is None:
-                lease = request_retry(
-                    session, keys.jobs, LeaseRequest(run=run, worker=worker_id), LeaseReply, 120
-                )
+                lease = request_retry(session, keys.jobs, LeaseRequest(run=run, worker=worker_id), LeaseReply)
                 if lease.stopped:
                     break
                 job = lease.job

@@ -7,6 +7,7 @@ Loopback and no multicast scouting by default; sessions are always opened with
 from __future__ import annotations
 
 import json
+import logging
 import os
 import re
 import threading
@@ -22,9 +23,16 @@ from pydantic import BaseModel
 from population_store.protocol import ProtocolError, decode, encode
 
 M = TypeVar("M", bound=BaseModel)
+log = logging.getLogger("ateams.bus")
+
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 CONNECT_ENV = "ATEAMS_CONNECT_S"  # how long a process retries reaching its router
 CONNECT_S = 10.0
+# How long a process retries a silent store (a restart, a router reconnecting) before it exits
+# saying so; one joining a run waits JOIN_S for its store (a mistyped run id has none).
+STORE_OUTAGE_S = 600.0
+JOIN_S = 60.0
+OUTAGE_SAY_S = 30.0
 
 
 ENDPOINT = re.compile(r"(tcp|udp|tls|quic|ws|unixsock-stream|unixpipe|serial)/\S+")
@@ -184,20 +192,27 @@ def request_retry(
     key: str,
     msg: BaseModel,
     reply_type: type[M],
-    deadline_s: float = 60.0,
+    deadline_s: float = STORE_OUTAGE_S,
     stop: threading.Event | None = None,
 ) -> M:
     """``request`` until it is answered: the store may be restarting, the router reconnecting.
     A TimeoutError at the deadline, or at the first silence once ``stop`` is set (a run that has
-    stopped: its store leaves, nobody will answer)."""
-    end = time.monotonic() + deadline_s
+    stopped: its store leaves, nobody will answer); a warning every OUTAGE_SAY_S meanwhile."""
+    start = time.monotonic()
+    end, say = start + deadline_s, start + OUTAGE_SAY_S
     delay = 0.05
     while True:
         try:
             return request(session, key, msg, reply_type)
-        except TimeoutError:
-            if time.monotonic() >= end or (stop is not None and stop.is_set()):
+        except TimeoutError as exc:
+            now = time.monotonic()
+            if stop is not None and stop.is_set():
                 raise
+            if now >= end:
+                raise TimeoutError(f"{exc}; gave up after {deadline_s:g} s") from None
+            if now >= say:
+                say = now + OUTAGE_SAY_S
+                log.warning("%s: no answer for %.0f s; still trying", key, now - start)
             if stop is not None:
                 stop.wait(delay)
             else:

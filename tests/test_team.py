@@ -392,3 +392,40 @@ def test_a_run_whose_workers_have_all_died_stops_and_says_why(tmp_path: Path) ->
     result = json.loads((tmp_path / "result.json").read_text())
     assert result["stop_reason"].startswith("every worker exited before the run's end"), result["stop_reason"]
     assert _leftovers(run) == []
+
+
+def test_a_silent_store_is_retried_with_warnings_then_said_in_one_line(
+    tmp_path: Path, monkeypatch, caplog, capsys
+) -> None:
+    """No store answers a run's requests (a mistyped run id, a store gone for good): the request
+    is retried, with a warning now and then, up to its deadline; then the error names the key
+    and the time, and a command says it in one line (it was a TimeoutError's traceback)."""
+    import logging
+
+    import typer
+
+    from agents.cli.errors import one_line_errors
+    from population_store import bus
+    from population_store.protocol import ConfigRequest, RunConfig
+
+    monkeypatch.setattr(bus, "OUTAGE_SAY_S", 0.3)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    log = (tmp_path / "router.log").open("wb")
+    router = subprocess.Popen([*ATEAMS, "router", "--listen", endpoint], stdout=log, stderr=subprocess.STDOUT)
+    try:
+        with open_session(BusOptions(connect=(endpoint,)), deadline_s=30) as s:
+
+            @one_line_errors
+            def join() -> RunConfig:
+                return request_retry(s, Keys("nobody").config, ConfigRequest(run="nobody"), RunConfig, 1.5)
+
+            with caplog.at_level(logging.WARNING, logger="ateams.bus"), pytest.raises(typer.Exit) as info:
+                join()
+        assert info.value.exit_code == 2
+        (line,) = capsys.readouterr().err.strip().splitlines()
+        assert line.startswith("ateams: error: ateams/nobody/config: ") and "gave up after 1.5 s" in line
+        assert any("no answer for" in r.getMessage() for r in caplog.records)
+    finally:
+        router.terminate()
+        router.wait(10)
+        log.close()

@@ -38,6 +38,8 @@ def one_line_errors(fn: Callable[P, R]) -> Callable[P, R]:
             raise
         except ConnectionError as exc:  # no router to reach, or the one started has exited
             raise fail(str(exc)) from None
+        except TimeoutError as exc:  # no store answered (a mistyped run id, a store gone for good)
+            raise fail(str(exc)) from None
         except OSError as exc:  # a file that cannot be read or written (an --out, --json, --plot)
             if exc.filename is None:
                 raise
