@@ -247,14 +247,21 @@ class Stats(Message):
     stop_reason: str | None = None
 
 
+# A snapshot holds the whole pool and its history: a run without a destroyer keeps every plan
+# (about 270 bytes each), and at 1 MiB one of about 3,900 could no longer be read by anyone
+# (every agent's resync, a late joiner, `ateams watch`). 64 MiB is about 240,000 plans.
+LIMITS: dict[type, int] = {PopulationSnapshot: 64 << 20}
+
+
 def encode(msg: BaseModel) -> bytes:
     return msgpack.packb(msg.model_dump(mode="json"), use_bin_type=True)
 
 
 def decode(data: bytes, model: type[M], run: str | None = None) -> M:
     """Decode and validate; raise ProtocolError with the reason."""
-    if len(data) > MAX_MESSAGE_BYTES:
-        raise ProtocolError(f"message of {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}")
+    limit = LIMITS.get(model, MAX_MESSAGE_BYTES)
+    if len(data) > limit:
+        raise ProtocolError(f"message of {len(data)} bytes exceeds {limit}")
     try:
         raw = msgpack.unpackb(data, raw=False)
     except Exception as exc:  # msgpack raises several unrelated types on garbage

@@ -179,3 +179,32 @@ def test_nothing_listens_beyond_loopback_unless_a_config_says_where(tmp_path) ->
     assert listen(BusOptions(config_file=bare, mode="router")) == [DEFAULT_ROUTER]
     assert listen(BusOptions(config_file=bare)) == []
     assert listen(BusOptions(config_file=own, mode="router")) == ["tcp/0.0.0.0:7999"]
+
+
+def test_a_snapshot_of_a_pool_of_thousands_of_plans_is_read() -> None:
+    """A run without a destroyer keeps every plan: a snapshot of 5,000 (over 1 MiB) is read
+    back (at the 1 MiB limit of other messages nobody could resync), and other messages keep
+    that limit."""
+    from population_store.protocol import Member, PopulationSnapshot
+
+    members = [
+        Member(
+            key=f"b1@{i},b2@{i},w10,w20,d1",
+            params=[1.0 + i / 1e4, 2.0, 3.0, 4.0, 10.0, 20.0, 1.0],
+            feasible=True,
+            objective_min=10.0 + i,
+            total_time_min=100.0 + i,
+            dropped=0,
+            ugv_over_mj=0.0,
+            agent="ga-1",
+            created_s=float(i),
+            eval_index=i,
+            tie_min=100.0 + i,
+        )
+        for i in range(5000)
+    ]
+    data = encode(PopulationSnapshot(run="r1", seq=7, members=members))
+    assert len(data) > MAX_MESSAGE_BYTES
+    assert len(decode(data, PopulationSnapshot, run="r1").members) == 5000
+    with pytest.raises(ProtocolError, match="exceeds"):
+        decode(data, LeaseRequest, run="r1")

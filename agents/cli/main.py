@@ -18,7 +18,7 @@ from agents.cli.errors import fail, one_line_errors
 from agents.cli.tables import evaluation_table, print_table, route_table, scenarios_table
 from inner_solver import Evaluation, parse_params
 from population_store.bus import BusOptions
-from population_store.protocol import RunConfig, check_name
+from population_store.protocol import ProtocolError, RunConfig, check_name
 from population_store.sqlite_store import SqliteStore
 from scenarios import builtin_names, load_scenario
 from scenarios.loader import describe_validation_error
@@ -514,7 +514,7 @@ def watch_cmd(
     try:
         with open_session(_bus(connect, listen, config)) as session:
             code = watch(session, run, once)
-    except (ConnectionError, TimeoutError) as exc:
+    except (ConnectionError, TimeoutError, ProtocolError) as exc:
         raise fail(f"cannot watch run {run}: {exc}") from None
     raise typer.Exit(code)
 
