@@ -105,6 +105,8 @@ def run_team(
 ) -> dict:
     """Run a search to its end and write ``out/result.json``; return that result."""
     wait_s = max(connect_deadline_s(), ROUTER_WAIT_S)  # a bad $ATEAMS_CONNECT_S: before anything is made
+    if listen:
+        BusOptions(listen=(listen,)).config()  # a bad --listen too: a run made first blocked the next
     out.mkdir(parents=True, exist_ok=True)
     db = out / "store.sqlite"
     if not resume:

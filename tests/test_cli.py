@@ -81,6 +81,7 @@ def test_bad_input_one_line_exit_2(args: list[str], needle: str) -> None:
         (["agent", "ga", "--run", "x", "--seed", "-1"], "'--seed'"),
         (["store", "--db", "/nonexistent/never.db", "--run", "x", "--connect", "bogus"], "endpoint 'bogus'"),
         (["run", "--population-size", "0"], "population_size: Input should be greater than or equal to 2"),
+        (["run", "--listen", "garbage", "--out", "/nonexistent/never"], "endpoint 'garbage'"),
     ],
 )
 def test_bad_run_settings_are_refused_before_anything_starts(args: list[str], needle: str) -> None:
