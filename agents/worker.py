@@ -190,7 +190,10 @@ def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: 
             ack = deliver(session, keys, req, job.params, stop)
             if ack is None:
                 break
-            done += 1
+            if ack.accepted:
+                done += 1
+            else:  # a stray (another run's store on this database, a job it no longer knows)
+                log.warning("the store did not take the result of job %d (%s)", job.job_id, job.key)
             if ack.duplicate:
                 log.info("job %d was already done elsewhere", job.job_id)
             job = ack.next_job

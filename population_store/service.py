@@ -152,6 +152,8 @@ class StoreService:
 
     def _complete(self, msg: CompleteRequest) -> CompleteReply:
         c = self.store.complete(msg.job_id, msg.key, msg.evaluation, time.time())
+        if c.refused:
+            log.warning("ignored a result from worker %s: %s", msg.worker, c.refused)
         if c.member is not None:
             update = PopulationUpdate(
                 run=self.run, seq=self.store.seq, added=[c.member], best=self.store.best()

@@ -71,6 +71,7 @@ class Completion:
     member: Member | None = None
     waiters: tuple[str, ...] = ()
     new_best: bool = False
+    refused: str = ""  # why a result was not accepted (said in the store's log)
 
 
 def record_depot_best(member: Member, depot_best: dict[float, float]) -> bool:
@@ -234,7 +235,14 @@ class MemoryStore:
         self._seen(now)
         job = self.jobs.get(job_id)
         if job is None or job.key != key or evaluation.get("key") != key:
-            return Completion(accepted=False, duplicate=False)
+            why = (
+                f"no job {job_id}"
+                if job is None
+                else f"job {job_id} is of {job.key}"
+                if job.key != key
+                else f"the evaluation is of {evaluation.get('key')!r}"
+            )
+            return Completion(accepted=False, duplicate=False, refused=f"a result for {key}: {why}")
         if job.status == "done" or key in self.archive:
             return Completion(accepted=True, duplicate=True)
         member = member_from_evaluation(evaluation, job.agent, self.elapsed(now), self.evaluated + 1)

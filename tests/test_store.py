@@ -89,9 +89,12 @@ def test_stray_results_are_refused(make) -> None:
     s = make()
     s.submit("a", "ga", [("k1", [1.0])])
     j = s.lease("w1", now=0.0)
-    assert not s.complete(999, "k1", _ev("k1", 1.0), now=1.0).accepted
-    assert not s.complete(j.job_id, "k2", _ev("k2", 1.0), now=1.0).accepted
-    assert not s.complete(j.job_id, "k1", _ev("other", 1.0), now=1.0).accepted
+    c = s.complete(999, "k1", _ev("k1", 1.0), now=1.0)
+    assert not c.accepted and c.refused == "a result for k1: no job 999"
+    c = s.complete(j.job_id, "k2", _ev("k2", 1.0), now=1.0)
+    assert not c.accepted and c.refused == f"a result for k2: job {j.job_id} is of k1"
+    c = s.complete(j.job_id, "k1", _ev("other", 1.0), now=1.0)
+    assert not c.accepted and c.refused == "a result for k1: the evaluation is of 'other'"
     assert s.evaluated == 0
 
 
