@@ -69,14 +69,18 @@ class Team:
 
     def start(self, name: str, args: list[str]) -> subprocess.Popen:
         out = open(self.log_dir / f"{name}.log", "ab") if self.log_dir else subprocess.DEVNULL  # noqa: SIM115
-        p = subprocess.Popen(
-            [sys.executable, "-m", "agents.cli.main", *args],
-            preexec_fn=die_with_parent,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-            env={**os.environ, **self.env},
-        )
+        try:
+            p = subprocess.Popen(
+                [sys.executable, "-m", "agents.cli.main", *args],
+                preexec_fn=die_with_parent,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+                env={**os.environ, **self.env},
+            )
+        finally:
+            if out is not subprocess.DEVNULL:
+                out.close()  # the child has its own copy (a benchmark's runs in one process kept each)
         self.procs.append((name, p))
         return p
 

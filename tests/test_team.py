@@ -429,3 +429,25 @@ def test_a_silent_store_is_retried_with_warnings_then_said_in_one_line(
         router.terminate()
         router.wait(10)
         log.close()
+
+
+def test_a_team_closes_the_log_files_it_opens_for_its_children(tmp_path: Path) -> None:
+    """Each child writes to its own copy of its log; the parent's was left to the garbage
+    collector (a ResourceWarning for each child started)."""
+    import gc
+    import warnings
+
+    from agents.run import Team
+
+    team = Team(log_dir=tmp_path)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ResourceWarning)
+        for i in range(3):
+            team.start(f"p{i}", ["--help"])
+        gc.collect()
+    try:
+        assert all(p.wait(60) == 0 for _, p in team.procs)
+    finally:
+        team.stop()
+    assert [w for w in caught if issubclass(w.category, ResourceWarning)] == []
+    assert all("Usage:" in (tmp_path / f"p{i}.log").read_text() for i in range(3))
