@@ -78,6 +78,9 @@ def test_router_restart_everyone_reconnects(cluster: Cluster) -> None:
     cluster.start_worker("a", "sleep:0.3")
     wait_for(lambda: len(cluster.db_rows("SELECT key FROM archive")) >= 2, 60, "2 results")
     cluster.kill("router")
+    # Work outstanding across the restart (one worker at 0.3 s a job): what follows is done
+    # over the new router, not left over from the old one.
+    assert len(cluster.db_rows("SELECT key FROM archive")) < len(keys) - 2
     cluster.start("router", "router", "--listen", cluster.endpoint)
     cluster.wait_all_done(keys, 90)
     cluster.check_consistent(keys)
