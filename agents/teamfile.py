@@ -7,7 +7,15 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 
 class _Section(BaseModel):
@@ -118,6 +126,23 @@ class TeamFile(_Section):
             raise ValueError(f'workers must be 0-256 or "cores", got {v}')
         return v
 
+    @model_validator(mode="after")
+    def _store_db(self) -> TeamFile:
+        """The store's database can hold this run (a store that exits at once on it would be
+        restarted for ever): not a folder or another program's file, not another run's."""
+        if self.store is None:
+            return self
+        from population_store.sqlite_store import SqliteStore, StoreFileError, check_store_path
+
+        try:
+            check_store_path(self.store.db)
+        except StoreFileError as exc:
+            raise ValueError(f"store.db {exc.filename}: {exc.strerror}") from None
+        recorded = SqliteStore.read_config(self.store.db) if self.store.db.is_file() else None
+        if recorded is not None and recorded.run != self.run.id:
+            raise ValueError(f"store.db {self.store.db} holds run {recorded.run!r}, not {self.run.id!r}")
+        return self
+
     @property
     def worker_count(self) -> int:
         return (os.cpu_count() or 1) if self.workers == "cores" else int(self.workers)
@@ -143,4 +168,5 @@ def load_team_file(path: Path) -> TeamFile:
     except ValidationError as exc:
         e = exc.errors()[0]
         loc = ".".join(str(p) for p in e["loc"])
-        raise TeamFileError(f"{path}: field {loc}: {e['msg'].removeprefix('Value error, ')}") from None
+        where = f"field {loc}: " if loc else ""  # a check across sections names its fields itself
+        raise TeamFileError(f"{path}: {where}{e['msg'].removeprefix('Value error, ')}") from None

@@ -296,6 +296,24 @@ def test_a_bad_team_file_is_one_clear_error(tmp_path: Path, text: str, needle: s
     assert needle in str(err.value)
 
 
+def test_a_team_files_store_database_is_checked_when_it_is_read(tmp_path: Path) -> None:
+    """A store that exits at once on its database (a folder, another run's) would be restarted
+    for ever: refused when the file is read."""
+    from agents.teamfile import TeamFileError, load_team_file
+    from population_store.protocol import RunConfig
+    from population_store.sqlite_store import SqliteStore
+
+    SqliteStore(tmp_path / "old.sqlite", RunConfig(run="old", scenario={"name": "x"})).close()
+    p = tmp_path / "team.toml"
+    for db, needle in ((tmp_path, "is a folder"), (tmp_path / "old.sqlite", "holds run 'old', not 'x'")):
+        p.write_text(f'[store]\ndb = "{db}"\n[run]\nid = "x"\n')
+        with pytest.raises(TeamFileError, match=r"team\.toml: store\.db ") as err:
+            load_team_file(p)
+        assert needle in str(err.value)
+    p.write_text(f'[store]\ndb = "{tmp_path / "old.sqlite"}"\n[run]\nid = "old"\n')
+    assert load_team_file(p).store is not None  # its own run: resumed
+
+
 def test_a_team_file_that_is_a_folder_or_not_text_is_one_clear_error(tmp_path: Path) -> None:
     from agents.teamfile import TeamFileError, load_team_file
 
