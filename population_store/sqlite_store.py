@@ -41,13 +41,12 @@ class StoreFileError(OSError):
 
 
 def check_store_path(path: str | Path) -> None:
-    """Raise StoreFileError unless ``path`` can hold a store: a new file in a folder that
-    exists, or an SQLite database of this store's tables (an empty file counts as new)."""
+    """Raise StoreFileError unless ``path`` can hold a store: a new file (its folder is made,
+    as ``ateams run`` makes its --out), or an SQLite database of this store's tables (an empty
+    file counts as new)."""
     p = Path(path)
     if p.is_dir():
         raise StoreFileError(p, "is a folder, not a database file")
-    if not p.parent.is_dir():
-        raise StoreFileError(p, f"its folder {p.parent} does not exist")
     if not p.exists() or p.stat().st_size == 0:
         return
     try:
@@ -73,6 +72,7 @@ class SqliteStore(MemoryStore):
             raise FileExistsError(f"{path} already holds run {existing.run!r}; resume it or use another file")
         super().__init__(config, now)
         self.path = str(path)
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
         self.db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
         self.db.execute("PRAGMA journal_mode=WAL")
         self.db.execute("PRAGMA synchronous=NORMAL")  # durable against a process crash in WAL mode

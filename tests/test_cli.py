@@ -234,8 +234,8 @@ def test_launch_with_a_log_folder_it_cannot_make_is_one_line(tmp_path: Path) -> 
 
 
 def test_a_store_database_it_cannot_use_is_one_line_and_left_as_it_was(tmp_path: Path) -> None:
-    """A folder, a missing folder, a file that is not SQLite and another program's database:
-    each refused with the path named (sqlite3's errors were tracebacks, and another program's
+    """A folder, a folder it cannot make, a file that is not SQLite and another program's
+    database: each refused with the path named (sqlite3's errors were tracebacks, and another program's
     database had the store's tables written into it)."""
     import sqlite3
 
@@ -244,17 +244,17 @@ def test_a_store_database_it_cannot_use_is_one_line_and_left_as_it_was(tmp_path:
     foreign = tmp_path / "foreign.db"
     with sqlite3.connect(foreign) as db:
         db.execute("CREATE TABLE accounts (id INTEGER)")
-    cases = {
-        tmp_path / "none" / "x.db": "its folder",
-        tmp_path: "is a folder, not a database file",
-        garbage: "not a store's database (file is not a database)",
-        foreign: "not a store's database: it holds other tables (accounts)",
+    cases = {  # --db: (the path the error names, what it says)
+        Path("/proc/nope/x.db"): (Path("/proc/nope"), "No such file or directory"),  # cannot make
+        tmp_path: (tmp_path, "is a folder, not a database file"),
+        garbage: (garbage, "not a store's database (file is not a database)"),
+        foreign: (foreign, "not a store's database: it holds other tables (accounts)"),
     }
-    for path, needle in cases.items():
+    for path, (named, needle) in cases.items():
         r = run("store", "--db", str(path), "--run", "x", "--connect", "tcp/127.0.0.1:9")
         assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
         (line,) = r.stderr.strip().splitlines()
-        assert line.startswith(f"ateams: error: {path}: ") and needle in line
+        assert line.startswith(f"ateams: error: {named}: ") and needle in line
     with sqlite3.connect(foreign) as db:
         assert [n for (n,) in db.execute("SELECT name FROM sqlite_master")] == ["accounts"]
     assert garbage.read_text() == "not a database\n"
