@@ -47,7 +47,6 @@ class FakeContext:
     priority: int = 0
     members: dict = field(default_factory=dict)
     asked: list = field(default_factory=list)
-    priorities: list = field(default_factory=list)  # ctx.priority at each plan asked
     total: object = None  # optionally callable(params) -> the UGV's total time, min
 
     def population(self) -> list[Member]:
@@ -57,7 +56,6 @@ class FakeContext:
         out = []
         for c in candidates:
             self.asked.append(c)
-            self.priorities.append(self.priority)
             key = ",".join(f"{v:.4f}" for v in c)
             obj, feas, *over = self.objective(c)  # optionally the UGV energy over capacity, MJ
             m = self.members.setdefault(key, member(key, c, obj, feas))
@@ -907,7 +905,7 @@ def test_the_stop_sweep_reaches_a_basin_behind_infeasible_plans_at_its_least_fea
     start = space.from_road(np.array([(lo[0] + hi[0]) / 2, lo[1] + 0.9 * (hi[1] - lo[1]), 10.0, 2.0, 2.0]))
     ctx = FakeContext(space, two_basins)
     ctx.members = {"s": member("s", start, two_basins(start)[0]), **_stalled(space, ctx.capacity)}
-    agent = StopSweepImprover(dial=False)
+    agent = StopSweepImprover()
     agent.step(ctx)
     best = ctx.population()[0]
     assert best.objective_min == pytest.approx(0.4) and space.to_road(best.params)[3] == 8
@@ -930,7 +928,7 @@ def test_the_stop_sweep_waits_until_the_run_stalls(space: ParamSpace) -> None:
     lo, _ = space.road_bounds()
     start = space.from_road(np.array([lo[0], lo[1], 10.0, 10.0, 1.0]))
     ctx = FakeContext(space, lambda x: (1.0, True))
-    agent = StopSweepImprover(dial=False)
+    agent = StopSweepImprover()
     ctx.members = {"s": member("s", start, 1.0, eval_index=3)}
     agent.step(ctx)
     assert ctx.asked == []  # before the warm-up
@@ -968,63 +966,12 @@ def test_the_stop_sweep_dials_up_to_the_longest_wait_within_the_ugvs_energy(
 
     ctx = FakeContext(space, from_ten)
     ctx.members = {"s": member("s", start, 2.0), **_stalled(space, ctx.capacity)}
-    StopSweepImprover(dial=False).step(ctx)
+    StopSweepImprover().step(ctx)
     assert all(space.over_energy_mj(x) == 0.0 for x in ctx.asked)
     # Every stop-2 position where w2 = 10 is within the energy gets its least feasible wait.
     expected = {round(s2, 6) for s2 in positions if within(s2, 10)}
     found = {round(float(space.to_road(x)[1]), 6) for x in ctx.asked if x[5] == 10}
     assert expected and found == expected
-
-
-def _waits_dial(x: list[float]) -> tuple[float, bool]:
-    """The shape measured along each wait: a minute more per minute of wait wherever the plan is
-    feasible, and feasible down to a least wait (here w1 >= 11, w2 >= 8)."""
-    return 0.5 + (x[4] - 11) + (x[5] - 8), bool(x[4] >= 11 and x[5] >= 8)
-
-
-def test_the_sweep_dials_a_new_depot_best_down_to_its_least_feasible_waits_at_once(
-    space: ParamSpace,
-) -> None:
-    """Before the run stalls: w2 by bisection to its least feasible minute, then w1, the stops
-    where they are, at the front of the queue (priority 1, then back to 0)."""
-    lo, hi = space.road_bounds()
-    road = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, 40.0, 37.0, 1.0])
-    start = space.from_road(road)
-    ctx = FakeContext(space, _waits_dial)
-    ctx.members = {"s": member("s", start, _waits_dial(start)[0])}
-    agent = StopSweepImprover()
-    agent.step(ctx)
-    best = ctx.population()[0]
-    assert best.objective_min == pytest.approx(0.5) and (best.params[4], best.params[5]) == (11, 8)
-    assert all(np.allclose(space.to_road(x)[[0, 1, 4]], road[[0, 1, 4]]) for x in ctx.asked)  # stops kept
-    assert len(ctx.asked) <= 2 * 6  # bisections: about six evaluations a wait
-    assert set(ctx.priorities) == {1} and ctx.priority == 0
-
-
-def test_the_sweep_dials_a_depot_again_only_after_a_minute_of_progress(space: ParamSpace) -> None:
-    """The local searches' small steps are not worth a dial: a depot's new best is dialled once
-    it is a minute better than the last one dialled there; another depot's first at once."""
-    lo, hi = space.road_bounds()
-
-    def plan(w1: float, w2: float, depot: float) -> list[float]:
-        return space.from_road(np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, w1, w2, depot]))
-
-    ctx = FakeContext(space, _waits_dial)
-    agent = StopSweepImprover()
-    ctx.members = {"a": member("a", plan(30, 30, 1.0), 10.0)}
-    agent.step(ctx)
-    assert ctx.asked  # dialled
-    ctx.asked.clear()
-    ctx.members = {"b": member("b", plan(29, 30, 1.0), 9.5)}  # half a minute better
-    agent.step(ctx)
-    assert ctx.asked == []
-    ctx.members["c"] = member("c", plan(20, 30, 2.0), 20.0)  # another depot's first
-    agent.step(ctx)
-    assert ctx.asked and all(x[6] == 2.0 for x in ctx.asked)
-    ctx.asked.clear()
-    ctx.members = {"d": member("d", plan(28, 30, 1.0), 9.0)}  # a minute better than a's
-    agent.step(ctx)
-    assert ctx.asked and all(x[6] == 1.0 for x in ctx.asked)
 
 
 def test_successive_stop_sweeps_ask_new_positions_spread_over_the_section() -> None:

@@ -17,23 +17,9 @@ the least feasible whole-minute wait of that stop by bisection (about six evalua
 from the member's wait where that is feasible, else up to the longest wait within the UGV's
 energy. Plans over the UGV's energy count as infeasible without an evaluation. The local
 searches then polish whatever the sweep found that beats their starting points.
-
-Before that, from the warm-up on, it dials: each depot's best, once it is new (or a minute
-better than the last one dialled there), has w2 and then w1 brought down to their least
-feasible minute where its stops are (``dial``: about twelve evaluations, at priority 1). On
-scenario 3 that alone takes a first depot-3 plan of 44-52 min to 0.05-0.6 (measured from random
-plans). Asynchronous, dev seeds 100-104, against the same code without it (two samples each,
-interleaved): scenario 3's evaluations to within a minute of the best, median 47 and 166 ->
-52 and 49, the slowest seeds 213-377 -> 83-98, time 11.9 and 17.3 s -> 6.6 and 6.8 s; the first
-plans under 95 min on scenario 1 and 27 on scenario 2 in 22 and 78 evaluations against 45 and
-108. Later in a run it neither helped nor clearly hurt (scenario 2 in its 0-2 min basin on 3 of
-5 against 4 of 5; scenario 1 within its target on 4 of 5 against 5 of 5, the fifth at 92.58:
-runs that descend sooner converge sooner; in lockstep, scenario 1's and 2's finals the same).
 """
 
 from __future__ import annotations
-
-import contextlib
 
 import numpy as np
 
@@ -44,7 +30,6 @@ from population_store.protocol import Member
 POSITIONS = 6
 SHIFT = (5**0.5 - 1) / 2  # each sweep's grid moves by this fraction of its spacing (golden ratio)
 STALL_MIN = 1.0  # progress smaller than this (the comparison's tolerance) is a stalled run
-DIAL_PRIORITY = 1  # a dial's jobs are leased before the others' (a few, and worth most)
 W = {0: 2, 1: 3}  # road coordinates: stop i's own wait
 
 
@@ -55,12 +40,9 @@ class _Stopped(Exception):
 class StopSweepImprover:
     kind = "sweep"
 
-    def __init__(self, dial: bool = True) -> None:
-        self.dial_first = dial  # dial new depot bests before the run stalls (see the module's note)
+    def __init__(self) -> None:
         self.swept: set[str] = set()
         self.sweeps = 0  # members swept so far: the next grid's shift
-        self.dialled: dict[float, float] = {}  # depot -> objective of the last member dialled
-        self.dial_seen: set[str] = set()  # members dialled or found by a dial
 
     @staticmethod
     def positions(lo: float, hi: float, sweep: int) -> np.ndarray:
@@ -94,42 +76,10 @@ class StopSweepImprover:
         reached = min(m.eval_index for m in feasible if m.objective_min <= best + STALL_MIN)
         return max(m.eval_index for m in pop) - reached >= capacity
 
-    def to_dial(self, pop: list[Member]) -> Member | None:
-        """The best member of a depot not dialled yet, once it is STALL_MIN better than the one
-        of its depot dialled last (the local searches' small steps are not worth a dial)."""
-        for m in pop:
-            if not m.feasible or m.key in self.dial_seen:
-                continue
-            last = self.dialled.get(m.params[DEPOT])
-            if last is None or m.objective_min <= last - STALL_MIN:
-                return m
-        return None
-
-    def dial(self, m: Member, ctx: Context) -> None:
-        """``m``'s waits dialled down where it stands: w2 (the mission's last wait) to its least
-        feasible whole minute, then w1 at that. Its jobs go first (DIAL_PRIORITY)."""
-        self.dialled[m.params[DEPOT]] = m.objective_min
-        self.dial_seen.add(m.key)
-        r = ctx.space.to_road(m.params)
-        ctx.priority = DIAL_PRIORITY
-        try:
-            for gene in (W[1], W[0]):
-                least = self.least_wait(r, gene, ctx, self.dial_seen)
-                if least is not None:
-                    r[gene] = least
-        finally:
-            ctx.priority = 0
-
     def step(self, ctx: Context) -> None:
         pop = ctx.population()
-        if not warmed_up(pop):
-            ctx.wait_for_change(2.0)
-            return
-        if self.dial_first and (m := self.to_dial(pop)) is not None:
-            with contextlib.suppress(_Stopped):
-                self.dial(m, ctx)
-            return
-        starts = self.starts(pop) if self.stalled(pop, ctx.capacity) else []
+        ready = warmed_up(pop) and self.stalled(pop, ctx.capacity)
+        starts = self.starts(pop) if ready else []
         if not starts:
             ctx.wait_for_change(2.0)
             return
@@ -151,12 +101,11 @@ class StopSweepImprover:
                     continue  # the member's own neighbourhood: the local searches' part
                 r = base.copy()
                 r[stop] = s
-                self.least_wait(r, W[stop], ctx, self.swept)
+                self.least_wait(r, W[stop], ctx)
 
-    def least_wait(self, r: np.ndarray, gene: int, ctx: Context, seen: set[str]) -> int | None:
+    def least_wait(self, r: np.ndarray, gene: int, ctx: Context) -> None:
         """Evaluate down to the feasible plan with the least whole-minute wait ``gene`` at road
-        point ``r``; that wait, or None when no wait tried was feasible. The plans evaluated go
-        into ``seen`` (not swept, or not dialled, again)."""
+        point ``r`` (the store keeps what it finds; nothing is returned)."""
         lo, hi = ctx.space.road_bounds()
         w_lo, w_hi = round(lo[gene]), round(hi[gene])
 
@@ -167,7 +116,7 @@ class StopSweepImprover:
             (m,) = ctx.evaluate([plan])
             if m is None:
                 raise _Stopped
-            seen.add(m.key)
+            self.swept.add(m.key)
             return m.feasible
 
         w0 = min(max(round(r[gene]), w_lo), w_hi)
@@ -176,14 +125,13 @@ class StopSweepImprover:
         elif (top := self.longest_within_energy(r, gene, w0, w_hi, ctx)) > w0 and feasible(top):
             below, above = w0, top
         else:
-            return None
+            return
         while above - below > 1:
             mid = (below + above) // 2
             if feasible(mid):
                 above = mid
             else:
                 below = mid
-        return above
 
     @staticmethod
     def longest_within_energy(r: np.ndarray, gene: int, w0: int, w_hi: int, ctx: Context) -> int:
