@@ -38,7 +38,8 @@ def _config_file(v: Path | None) -> Path | None:
 
 
 # Checked when the file is read: a process started with a bad one exits at once, and the
-# launcher would restart it for ever (the endpoints, the config files and the scenario).
+# launcher would restart it for ever (the endpoints and the config files; the store's settings
+# in TeamFile).
 Endpoints = Annotated[list[str], AfterValidator(_endpoints)]
 ConfigFile = Annotated[Path | None, AfterValidator(_config_file)]
 
@@ -72,17 +73,6 @@ class RunSection(_Section):
     seed: int = Field(0, ge=0)
     time_limit: float | None = Field(None, gt=0)
     budget: int | None = Field(None, ge=1)
-
-    @field_validator("scenario")
-    @classmethod
-    def _scenario(cls, v: str) -> str:
-        from scenarios import ScenarioError, load_scenario
-
-        try:
-            load_scenario(v)
-        except ScenarioError as exc:
-            raise ValueError(str(exc)) from None
-        return v
 
 
 class AgentsSection(_Section):
@@ -127,13 +117,20 @@ class TeamFile(_Section):
         return v
 
     @model_validator(mode="after")
-    def _store_db(self) -> TeamFile:
-        """The store's database can hold this run (a store that exits at once on it would be
-        restarted for ever): not a folder or another program's file, not another run's."""
+    def _store_settings(self) -> TeamFile:
+        """What the store of this file is started with (a store that exits at once on it would
+        be restarted for ever): a scenario it can load (only the store loads it: a worker's or
+        an agent's machine need not have the file), a database that can hold this run (not a
+        folder or another program's file, not another run's)."""
         if self.store is None:
             return self
         from population_store.sqlite_store import SqliteStore, StoreFileError, check_store_path
+        from scenarios import ScenarioError, load_scenario
 
+        try:
+            load_scenario(self.run.scenario)
+        except ScenarioError as exc:
+            raise ValueError(f"run.scenario: {exc}") from None
         try:
             check_store_path(self.store.db)
         except StoreFileError as exc:

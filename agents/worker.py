@@ -172,7 +172,14 @@ def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: 
         log.info("worker %s serving run %s (%s)", worker_id, run, evaluator)
         while not stop.is_set():
             if job is None:
-                lease = request_retry(session, keys.jobs, LeaseRequest(run=run, worker=worker_id), LeaseReply)
+                try:
+                    lease = request_retry(
+                        session, keys.jobs, LeaseRequest(run=run, worker=worker_id), LeaseReply, stop=stop
+                    )
+                except TimeoutError:
+                    if stop.is_set():  # the run stopped and its store left while we asked
+                        break
+                    raise
                 if lease.stopped:
                     break
                 job = lease.job
@@ -192,7 +199,7 @@ def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: 
                 break
             if ack.accepted:
                 done += 1
-            else:  # a stray (another run's store on this database, a job it no longer knows)
+            else:  # a stray (a job the store no longer knows), or a result it could not record
                 log.warning("the store did not take the result of job %d (%s)", job.job_id, job.key)
             if ack.duplicate:
                 log.info("job %d was already done elsewhere", job.job_id)

@@ -32,9 +32,9 @@ TABLES = {"meta", "jobs", "archive", "population", "agents", "history", "sqlite_
 
 
 class StoreFileError(OSError):
-    """A database path that cannot hold a store: a folder, a missing folder, a file that is not
-    SQLite, another program's database (never written into). An OSError with the path as its
-    filename, so the CLI says it in one line as it does any file it cannot use."""
+    """A database path that cannot hold a store: a folder, a file that is not SQLite, another
+    program's database (never written into). An OSError with the path as its filename, so the
+    CLI says it in one line as it does any file it cannot use."""
 
     def __init__(self, path: str | Path, reason: str) -> None:
         super().__init__(0, reason, str(path))

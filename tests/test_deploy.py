@@ -278,7 +278,10 @@ sys.exit(code)
         ('evaluator = "nope"\n[run]\nid = "x"\n', "field evaluator: unknown evaluator 'nope'"),
         ('[run]\nid = "x"\nseed = -1\n', "field run.seed: Input should be greater than or equal to 0"),
         ('[run]\nid = "a/b"\n', "field run.id: String should match pattern"),
-        ('[run]\nid = "x"\nscenario = "nope"\n', "field run.scenario: unknown scenario 'nope'"),
+        (
+            '[store]\ndb = "new.sqlite"\n[run]\nid = "x"\nscenario = "nope"\n',
+            "run.scenario: unknown scenario 'nope'",
+        ),
         ('[bus]\nconnect = ["garbage"]\n[run]\nid = "x"\n', "field bus.connect: endpoint 'garbage'"),
         ('[router]\nlisten = ["127.0.0.1"]\n[run]\nid = "x"\n', "field router.listen: endpoint"),
         ('[bus]\nconfig = "no.json5"\n[run]\nid = "x"\n', "zenoh config no.json5 does not exist"),
@@ -312,6 +315,9 @@ def test_a_team_files_store_database_is_checked_when_it_is_read(tmp_path: Path) 
         assert needle in str(err.value)
     p.write_text(f'[store]\ndb = "{tmp_path / "old.sqlite"}"\n[run]\nid = "old"\n')
     assert load_team_file(p).store is not None  # its own run: resumed
+    # Only the store loads the scenario: a workers' machine need not have the hub's file.
+    p.write_text('workers = 1\n[run]\nid = "x"\nscenario = "hub/only.toml"\n')
+    assert load_team_file(p).run.scenario == "hub/only.toml"
 
 
 def test_a_team_file_that_is_a_folder_or_not_text_is_one_clear_error(tmp_path: Path) -> None:
