@@ -80,8 +80,8 @@ class ParamSpace:
         return self.clip(np.array([x1, y1, x2, y2, r[2], r[3], r[4]]))
 
     def road_within_energy(self, r: np.ndarray) -> bool:
-        """Whether the plan at road coordinates ``r`` is within the UGV's energy: the local
-        searches and the sweep step along the road and screen each step before asking for it."""
+        """Whether the plan at road coordinates ``r`` is within the UGV's energy: the compass
+        steps along the road and screens each step before asking for it."""
         return self.over_energy_mj(self.from_road(r)) <= 0.0
 
     def first_within_energy(self, plans: Iterable[list[float]]) -> list[float]:
