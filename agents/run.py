@@ -15,7 +15,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from population_store.bus import CONNECT_ENV, BusOptions, Keys, connect_deadline_s, open_session, request
+from population_store.bus import (
+    CONNECT_ENV,
+    BusOptions,
+    Keys,
+    check_endpoints,
+    connect_deadline_s,
+    open_session,
+    request,
+)
 from population_store.protocol import ProtocolError, RunConfig, Stats, StopReply, StopRequest, decode
 from population_store.ranking import sort_members
 from population_store.sqlite_store import SqliteStore
@@ -110,7 +118,7 @@ def run_team(
     """Run a search to its end and write ``out/result.json``; return that result."""
     wait_s = max(connect_deadline_s(), ROUTER_WAIT_S)  # a bad $ATEAMS_CONNECT_S: before anything is made
     if listen:
-        BusOptions(listen=(listen,)).config()  # a bad --listen too: a run made first blocked the next
+        check_endpoints([listen])  # a bad --listen too: a run made first blocked the next
     out.mkdir(parents=True, exist_ok=True)
     db = out / "store.sqlite"
     if not resume:

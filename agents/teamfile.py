@@ -23,17 +23,22 @@ class _Section(BaseModel):
 
 
 def _endpoints(v: list[str]) -> list[str]:
-    from population_store.bus import DEFAULT_ROUTER, ENDPOINT
+    from population_store.bus import BusConfigError, check_endpoints
 
-    for ep in v:
-        if not ENDPOINT.fullmatch(ep):
-            raise ValueError(f"endpoint {ep!r}: expected PROTOCOL/ADDRESS:PORT, e.g. {DEFAULT_ROUTER}")
+    try:
+        check_endpoints(v)
+    except BusConfigError as exc:  # a ConnectionError: pydantic reports ValueErrors
+        raise ValueError(str(exc)) from None
     return v
 
 
 def _config_file(v: Path | None) -> Path | None:
-    if v is not None and not v.is_file():
-        raise ValueError(f"zenoh config {v} does not exist")
+    from population_store.bus import BusConfigError, check_config_file
+
+    try:
+        check_config_file(v)
+    except BusConfigError as exc:
+        raise ValueError(str(exc)) from None
     return v
 
 

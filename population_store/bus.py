@@ -12,7 +12,7 @@ import os
 import re
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TypeVar
@@ -53,6 +53,20 @@ def zenoh_reason(exc: BaseException) -> str:
     return re.sub(r"\s+at /\S+\.rs:\d+\.?$", "", reason)
 
 
+def check_endpoints(endpoints: Iterable[str]) -> None:
+    """A BusConfigError for the first endpoint that is not PROTOCOL/ADDRESS:PORT (said at once:
+    zenoh retried such an endpoint as an unreachable router, then showed a Rust error)."""
+    for ep in endpoints:
+        if not ENDPOINT.fullmatch(ep):
+            raise BusConfigError(f"endpoint {ep!r}: expected PROTOCOL/ADDRESS:PORT, e.g. {DEFAULT_ROUTER}")
+
+
+def check_config_file(path: Path | None) -> None:
+    """A BusConfigError when a zenoh config file is named but is not there."""
+    if path and not Path(path).is_file():
+        raise BusConfigError(f"zenoh config {path} does not exist")
+
+
 @dataclass(frozen=True)
 class BusOptions:
     """The zenoh flags shared by every command."""
@@ -64,13 +78,8 @@ class BusOptions:
 
     def config(self) -> zenoh.Config:
         """The zenoh config; a BusConfigError names a missing or malformed file or endpoint."""
-        for ep in (*self.connect, *self.listen):
-            if not ENDPOINT.fullmatch(ep):
-                raise BusConfigError(
-                    f"endpoint {ep!r}: expected PROTOCOL/ADDRESS:PORT, e.g. {DEFAULT_ROUTER}"
-                )
-        if self.config_file and not Path(self.config_file).is_file():
-            raise BusConfigError(f"zenoh config {self.config_file} does not exist")
+        check_endpoints((*self.connect, *self.listen))
+        check_config_file(self.config_file)
         try:
             conf = zenoh.Config.from_file(str(self.config_file)) if self.config_file else zenoh.Config()
         except zenoh.ZError as exc:
