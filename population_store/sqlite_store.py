@@ -40,6 +40,12 @@ class StoreFileError(OSError):
         super().__init__(0, reason, str(path))
 
 
+def _has_data(path: str | Path) -> bool:
+    """Whether a file is there with something in it (an empty file counts as a new database)."""
+    p = Path(path)
+    return p.is_file() and p.stat().st_size > 0
+
+
 def check_store_path(path: str | Path) -> None:
     """Raise StoreFileError unless ``path`` can hold a store: a new file (its folder is made,
     as ``ateams run`` makes its --out), or an SQLite database of this store's tables (an empty
@@ -47,7 +53,7 @@ def check_store_path(path: str | Path) -> None:
     p = Path(path)
     if p.is_dir():
         raise StoreFileError(p, "is a folder, not a database file")
-    if not p.exists() or p.stat().st_size == 0:
+    if not _has_data(p):
         return
     try:
         db = sqlite3.connect(f"file:{p}?mode=ro", uri=True)
@@ -67,7 +73,7 @@ class SqliteStore(MemoryStore):
     def __init__(self, path: str | Path, config: RunConfig, now: float | None = None) -> None:
         """Create a new run; a database that already holds one is never overwritten."""
         check_store_path(path)
-        existing = self.read_config(path) if Path(path).exists() and Path(path).stat().st_size else None
+        existing = self.read_config(path) if _has_data(path) else None
         if existing is not None:
             raise FileExistsError(f"{path} already holds run {existing.run!r}; resume it or use another file")
         super().__init__(config, now)
@@ -88,7 +94,7 @@ class SqliteStore(MemoryStore):
     ) -> SqliteStore:
         """Open an existing run (its recorded config wins), or create one with ``config``."""
         check_store_path(path)
-        if Path(path).exists() and Path(path).stat().st_size > 0:
+        if _has_data(path):
             existing = cls.read_config(path)
             if existing is not None:
                 return cls._load(path, existing, now)
