@@ -916,6 +916,35 @@ def test_the_stop_sweep_reaches_a_basin_behind_infeasible_plans_at_its_least_fea
     assert runs_out_of_work(agent, ctx, steps=200, idle=2), "the sweep never ran out of members to sweep"
 
 
+def test_the_stop_sweep_sweeps_the_other_stop_from_what_a_pass_found(space: ParamSpace) -> None:
+    """Scenario 2's path off its plateau: the best plans need both stops moved, each a jump no
+    local step makes (there the plateau, 24.7, then stop 1 at 8.4 km, 23.3, then stop 2 at 8.8
+    km, 0.1). Here 30 anywhere, 20 with stop 2 in the last 40% of its section, 1 with stop 1
+    also in the first 40% of its own. The stop-1 pass goes from the plan the stop-2 pass found,
+    not from the member, and the passes end once one finds nothing better (without the chain,
+    lockstep dev seeds 100, 102 and 103 of scenario 2 reached the best found 60-70 evaluations
+    later, the next sweep waiting for the run to stall again)."""
+    lo, hi = space.road_bounds()
+
+    def along(x: list[float], stop: int) -> float:
+        return (space.to_road(x)[stop] - lo[stop]) / (hi[stop] - lo[stop])
+
+    def two_jumps(x: list[float]) -> tuple[float, bool]:
+        if along(x, 1) < 0.6:
+            return 30.0, True
+        return (1.0 if along(x, 0) < 0.4 else 20.0), True
+
+    start = space.from_road(
+        np.array([lo[0] + 0.7 * (hi[0] - lo[0]), lo[1] + 0.1 * (hi[1] - lo[1]), 3.0, 3.0, 2.0])
+    )
+    ctx = FakeContext(space, two_jumps)
+    ctx.members = {"s": member("s", start, 30.0), **_stalled(space, ctx.capacity)}
+    agent = StopSweepImprover()
+    agent.step(ctx)
+    assert ctx.population()[0].objective_min == 1.0
+    assert agent.grids == {1: 2, 0: 1}  # stop 2, stop 1 from there, stop 2 again: nothing better
+
+
 def _stalled(space: ParamSpace, capacity: int) -> dict[str, Member]:
     """An infeasible member evaluated a round after the others: the run has stalled."""
     x = space.from_road(np.array([*space.road_bounds()[0][:4], 3.0]))

@@ -15,7 +15,13 @@ ranking, each member once), and for each stop puts it at POSITIONS points spread
 section (each sweep's grid shifted from the last one's: see ``positions``); at each it finds
 the least feasible whole-minute wait of that stop by bisection (about six evaluations): down
 from the member's wait where that is feasible, else up to the longest wait within the UGV's
-energy. Plans over the UGV's energy count as infeasible without an evaluation. The local
+energy. Plans over the UGV's energy count as infeasible without an evaluation. A pass of one
+stop that finds a plan more than STALL_MIN better than its base moves the base there, and the
+passes go on, one stop then the other, while they move it: scenario 2's best plans need both
+stops moved (the plateau at 24.7, stop 1 to 8.4 km at 23.3, then stop 2 to 8.8 km at 0.1), and
+with each sweep from its member only, the second move waited for the run to stall again
+(lockstep, dev seeds 100-104: the best found after 159, 652, 219, 157 and never, against 229,
+652, 283, 220 and never; scenarios 1 and 3 unchanged to a few evaluations). The local
 searches then polish whatever the sweep found that beats their starting points.
 """
 
@@ -28,6 +34,7 @@ from agents.search.space import DEPOT
 from population_store.protocol import Member
 
 POSITIONS = 6
+MAX_PASSES = 6  # of one sweep: stop 2, stop 1, then on while a pass moves the base
 SHIFT = (5**0.5 - 1) / 2  # each sweep's grid moves by this fraction of its spacing (golden ratio)
 STALL_MIN = 1.0  # progress smaller than this (the comparison's tolerance) is a stalled run
 W = {0: 2, 1: 3}  # road coordinates: stop i's own wait
@@ -42,7 +49,7 @@ class StopSweepImprover:
 
     def __init__(self) -> None:
         self.swept: set[str] = set()
-        self.sweeps = 0  # members swept so far: the next grid's shift
+        self.grids = {0: 0, 1: 0}  # passes over each stop so far: its next grid's shift
 
     @staticmethod
     def positions(lo: float, hi: float, sweep: int) -> np.ndarray:
@@ -85,29 +92,48 @@ class StopSweepImprover:
             return
         start = starts[0]
         self.swept.add(start.key)
-        grid, self.sweeps = self.sweeps, self.sweeps + 1
         try:
-            self.sweep(start, grid, ctx)
+            self.sweep(start, ctx)
         except _Stopped:
             return
 
-    def sweep(self, start: Member, grid: int, ctx: Context) -> None:
-        """Each stop of ``start`` at the points of sweep ``grid``'s positions, its wait dialled."""
-        lo, hi = ctx.space.road_bounds()
-        base = ctx.space.to_road(start.params)
-        for stop in (1, 0):
-            for s in self.positions(lo[stop], hi[stop], grid):
-                if abs(s - base[stop]) < 0.5 * (hi[stop] - lo[stop]) / POSITIONS:
-                    continue  # the member's own neighbourhood: the local searches' part
-                r = base.copy()
-                r[stop] = s
-                self.least_wait(r, W[stop], ctx)
+    def sweep(self, start: Member, ctx: Context) -> None:
+        """Stop 2 of ``start``, then stop 1, at the points of their next grids, each wait
+        dialled; a pass that finds a plan more than STALL_MIN better than its base moves the
+        base there, and the passes go on, one stop then the other, while they move it (at most
+        MAX_PASSES)."""
+        base, best = ctx.space.to_road(start.params), start.objective_min
+        for n in range(MAX_PASSES):
+            stop = (1, 0)[n % 2]
+            found = self.sweep_stop(base, stop, ctx)
+            if found is not None and found.objective_min < best - STALL_MIN:
+                base, best = ctx.space.to_road(found.params), found.objective_min
+            elif n >= 1:
+                return
 
-    def least_wait(self, r: np.ndarray, gene: int, ctx: Context) -> None:
+    def sweep_stop(self, base: np.ndarray, stop: int, ctx: Context) -> Member | None:
+        """``stop`` of road point ``base`` at the points of its next grid, its wait dialled
+        at each: the best feasible plan found (None if none)."""
+        lo, hi = ctx.space.road_bounds()
+        grid, self.grids[stop] = self.grids[stop], self.grids[stop] + 1
+        best: Member | None = None
+        for s in self.positions(lo[stop], hi[stop], grid):
+            if abs(s - base[stop]) < 0.5 * (hi[stop] - lo[stop]) / POSITIONS:
+                continue  # the base's own neighbourhood: the local searches' part
+            r = base.copy()
+            r[stop] = s
+            m = self.least_wait(r, W[stop], ctx)
+            if m is not None and (best is None or m.objective_min < best.objective_min):
+                best = m
+        return best
+
+    def least_wait(self, r: np.ndarray, gene: int, ctx: Context) -> Member | None:
         """Evaluate down to the feasible plan with the least whole-minute wait ``gene`` at road
-        point ``r`` (the store keeps what it finds; nothing is returned)."""
+        point ``r``: the best feasible plan evaluated on the way (None if none)."""
         lo, hi = ctx.space.road_bounds()
         w_lo, w_hi = round(lo[gene]), round(hi[gene])
+
+        best: list[Member] = []
 
         def feasible(w: int) -> bool:
             plan = with_wait(r, gene, w, ctx)
@@ -117,6 +143,8 @@ class StopSweepImprover:
             if m is None:
                 raise _Stopped
             self.swept.add(m.key)
+            if m.feasible and (not best or m.objective_min < best[0].objective_min):
+                best[:] = [m]
             return m.feasible
 
         w0 = min(max(round(r[gene]), w_lo), w_hi)
@@ -125,13 +153,14 @@ class StopSweepImprover:
         elif (top := self.longest_within_energy(r, gene, w0, w_hi, ctx)) > w0 and feasible(top):
             below, above = w0, top
         else:
-            return
+            return None
         while above - below > 1:
             mid = (below + above) // 2
             if feasible(mid):
                 above = mid
             else:
                 below = mid
+        return best[0] if best else None
 
     @staticmethod
     def longest_within_energy(r: np.ndarray, gene: int, w0: int, w_hi: int, ctx: Context) -> int:
