@@ -9,12 +9,12 @@ one or two genes reaches it. Along one wait the gap rises a minute per minute wh
 is feasible, so at each stop position the plan worth evaluating is the one with the least
 feasible wait.
 
-Once the run has stalled (a round without coming a minute nearer its best), a sweep takes a
-pool member (the best feasible member not swept yet: the run's best first, then down the
-ranking, each member once), and for each stop puts it at POSITIONS points spread over the
-section (each sweep's grid shifted from the last one's: see ``positions``); at each it finds
-the least feasible whole-minute wait of that stop by bisection (about six evaluations): down
-from the member's wait where that is feasible, else up to the longest wait within the UGV's
+Once the run has stalled (a round without coming a minute nearer its best), a sweep takes a pool
+member (the best feasible member not swept yet: the run's best first, then down the ranking,
+each member once), and for each stop puts it at POSITIONS points spread over the section (each
+pass over a stop shifts its grid from the last one's: see ``positions``); at each it finds the
+least feasible whole-minute wait of that stop by bisection (about six evaluations): down from
+the member's wait where that is feasible, else up to the longest wait within the UGV's
 energy. Plans over the UGV's energy count as infeasible without an evaluation. A pass of one
 stop that finds a plan more than STALL_MIN better than its base moves the base there, and the
 passes go on, one stop then the other, while they move it: scenario 2's best plans need both
@@ -35,7 +35,7 @@ from population_store.protocol import Member
 
 POSITIONS = 6
 MAX_PASSES = 6  # of one sweep: stop 2, stop 1, then on while a pass moves the base
-SHIFT = (5**0.5 - 1) / 2  # each sweep's grid moves by this fraction of its spacing (golden ratio)
+SHIFT = (5**0.5 - 1) / 2  # each pass's grid moves by this fraction of its spacing (golden ratio)
 STALL_MIN = 1.0  # progress smaller than this (the comparison's tolerance) is a stalled run
 W = {0: 2, 1: 3}  # road coordinates: stop i's own wait
 
@@ -52,13 +52,13 @@ class StopSweepImprover:
         self.grids = {0: 0, 1: 0}  # passes over each stop so far: its next grid's shift
 
     @staticmethod
-    def positions(lo: float, hi: float, sweep: int) -> np.ndarray:
-        """Sweep ``sweep``'s POSITIONS points over a section [lo, hi]: cell centres first, then
-        each sweep's grid shifted by SHIFT of a cell (a low-discrepancy sequence), so that
-        successive sweeps ask new stop positions. Measured on scenario 2 (an asynchronous run,
+    def positions(lo: float, hi: float, grid: int) -> np.ndarray:
+        """Grid ``grid``'s POSITIONS points over a section [lo, hi]: cell centres first, then
+        each grid shifted by SHIFT of a cell from the one before (a low-discrepancy sequence),
+        so that successive passes over a stop ask new positions. Measured on scenario 2 (an asynchronous run,
         dev seed 101): with one fixed grid eight sweeps asked stop 2 at the same five points,
         none in the 0.7 km-wide basin (8.4-9.1 km) the grid's spacing of 1.4 km steps over."""
-        offset = (0.5 + sweep * SHIFT) % 1.0
+        offset = (0.5 + grid * SHIFT) % 1.0
         return lo + (np.arange(POSITIONS) + offset) * (hi - lo) / POSITIONS
 
     def starts(self, pop: list[Member]) -> list[Member]:
