@@ -94,6 +94,8 @@ def test_lockstep_turns_share_the_evaluations_as_workers_would(tmp_path: Path) -
     lockstep_team(cfg, tmp_path / "a", evaluator="sleep:0", progress=False)
     by_kind = _evaluated_by_kind(tmp_path / "a" / "store.sqlite")
     assert sum(by_kind.values()) == 400
-    improvers = ("nm", "ga", "compass")
+    # Four improvers at work (every plan of the stand-in is feasible: the sweep dials each depot's
+    # first one, and sweeps once the run stalls): none far from a quarter.
+    improvers = ("nm", "ga", "compass", "sweep")
     shares = {k: by_kind[k] / 400 for k in improvers}
-    assert all(0.2 <= v <= 0.5 for v in shares.values()), (shares, by_kind)
+    assert all(0.15 <= v <= 0.4 for v in shares.values()), (shares, by_kind)

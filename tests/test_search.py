@@ -100,6 +100,13 @@ def runs_out_of_work(agent: object, ctx: FakeContext, steps: int, idle: int) -> 
     return False
 
 
+def sweeper() -> StopSweepImprover:
+    """A sweep whose depots are all dialled already: the tests of the sweep itself."""
+    agent = StopSweepImprover()
+    agent.dialled |= {1.0, 2.0, 3.0}
+    return agent
+
+
 def in_bounds(space: ParamSpace, x: list[float]) -> bool:
     return bool(np.all(np.array(x) >= space.low - 1e-12) and np.all(np.array(x) <= space.high + 1e-12))
 
@@ -637,7 +644,7 @@ def test_local_searches_do_not_evaluate_plans_over_the_ugvs_energy(screened_spac
     # The sweep's waits run up to the bound, over the energy here: it asks only for plans within.
     ctx = FakeContext(space, lambda x: (1.0, x[5] >= 40))
     ctx.members = {"s": member("s", start, 1.0), **_stalled(space, ctx.capacity)}
-    StopSweepImprover().step(ctx)
+    sweeper().step(ctx)
     assert ctx.asked and all(space.over_energy_mj(x) == 0.0 for x in ctx.asked)
 
 
@@ -905,7 +912,7 @@ def test_the_stop_sweep_reaches_a_basin_behind_infeasible_plans_at_its_least_fea
     start = space.from_road(np.array([(lo[0] + hi[0]) / 2, lo[1] + 0.9 * (hi[1] - lo[1]), 10.0, 2.0, 2.0]))
     ctx = FakeContext(space, two_basins)
     ctx.members = {"s": member("s", start, two_basins(start)[0]), **_stalled(space, ctx.capacity)}
-    agent = StopSweepImprover()
+    agent = sweeper()
     agent.step(ctx)
     best = ctx.population()[0]
     assert best.objective_min == pytest.approx(0.4) and space.to_road(best.params)[3] == 8
@@ -939,10 +946,42 @@ def test_the_stop_sweep_sweeps_the_other_stop_from_what_a_pass_found(space: Para
     )
     ctx = FakeContext(space, two_jumps)
     ctx.members = {"s": member("s", start, 30.0), **_stalled(space, ctx.capacity)}
-    agent = StopSweepImprover()
+    agent = sweeper()
     agent.step(ctx)
     assert ctx.population()[0].objective_min == 1.0
     assert agent.grids == {1: 2, 0: 1}  # stop 2, stop 1 from there, stop 2 again: nothing better
+
+
+def test_the_stop_sweep_dials_each_depots_first_feasible_plan_before_the_run_stalls(
+    space: ParamSpace,
+) -> None:
+    """The gap rises a minute per minute of wait wherever a plan is feasible: a depot's first
+    feasible plan, long waits and all, has w2 then w1 brought down to their least feasible
+    minute (here 8 and 5) while the run is far from stalled; once a depot, and the plans it
+    found are swept later like any other."""
+    lo, hi = space.road_bounds()
+
+    def waits(x: list[float]) -> tuple[float, bool]:
+        w1, w2 = space.to_road(x)[2:4]
+        return float(w1 + w2), bool(w2 >= 8 and w1 >= 5)
+
+    mid = (lo + hi) / 2
+    first = space.from_road(np.array([mid[0], mid[1], 30.0, 30.0, 2.0]))
+    ctx = FakeContext(space, waits)
+    ctx.members = {"f": member("f", first, 60.0, eval_index=20)}  # past the warm-up, not stalled
+    agent = StopSweepImprover()
+    agent.step(ctx)
+    best = ctx.population()[0]
+    assert best.objective_min == 13.0 and list(space.to_road(best.params)[2:4]) == [5.0, 8.0]
+    assert len(ctx.asked) <= 16  # bisections, not a minute at a time
+    assert not agent.swept
+    asked = len(ctx.asked)
+    agent.step(ctx)
+    assert len(ctx.asked) == asked  # depot 2 is dialled; the run has not stalled
+    other = space.from_road(np.array([mid[0], mid[1], 20.0, 20.0, 3.0]))
+    ctx.members["o"] = member("o", other, 40.0, eval_index=21)
+    agent.step(ctx)
+    assert min(m.objective_min for m in ctx.population() if m.feasible and m.params[6] == 3.0) == 13.0
 
 
 def _stalled(space: ParamSpace, capacity: int) -> dict[str, Member]:
@@ -957,7 +996,7 @@ def test_the_stop_sweep_waits_until_the_run_stalls(space: ParamSpace) -> None:
     lo, _ = space.road_bounds()
     start = space.from_road(np.array([lo[0], lo[1], 10.0, 10.0, 1.0]))
     ctx = FakeContext(space, lambda x: (1.0, True))
-    agent = StopSweepImprover()
+    agent = sweeper()
     ctx.members = {"s": member("s", start, 1.0, eval_index=3)}
     agent.step(ctx)
     assert ctx.asked == []  # before the warm-up
@@ -995,7 +1034,7 @@ def test_the_stop_sweep_dials_up_to_the_longest_wait_within_the_ugvs_energy(
 
     ctx = FakeContext(space, from_ten)
     ctx.members = {"s": member("s", start, 2.0), **_stalled(space, ctx.capacity)}
-    StopSweepImprover().step(ctx)
+    sweeper().step(ctx)
     assert all(space.over_energy_mj(x) == 0.0 for x in ctx.asked)
     # Every stop-2 position where w2 = 10 is within the energy gets its least feasible wait.
     expected = {round(s2, 6) for s2 in positions if within(s2, 10)}
@@ -1025,7 +1064,7 @@ def test_the_stop_sweep_takes_the_best_unswept_member_of_each_depot(space: Param
         for k in range(3)
     }
     plans["x"] = member("x", plans["d1-0"].params, 0.5, feasible=False, dropped=2)
-    agent = StopSweepImprover()
+    agent = sweeper()
     pop = sort_members(list(plans.values()))
     assert [m.key for m in agent.starts(pop)] == ["d1-0", "d2-0"]
     agent.swept |= {"d1-0", "d2-0", "d2-1"}

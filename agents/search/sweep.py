@@ -23,9 +23,22 @@ with each sweep from its member only, the second move waited for the run to stal
 (lockstep, dev seeds 100-104: the best found after 159, 652, 219, 157 and never, against 229,
 652, 283, 220 and never; scenarios 1 and 3 unchanged to a few evaluations). The local
 searches then polish whatever the sweep found that beats their starting points.
+
+Before any of that, from the warm-up on, each depot's first feasible plan (as the sweep sees the
+pool) is dialled where its stops are: w2, then w1, brought down to its least feasible minute
+(``dial``, about twelve evaluations, once a depot). From 12 random scenario 3 plans that alone
+takes a depot-3 plan to 0.05-0.64 min. Lockstep, dev seeds 100-104: scenario 3's two slowest
+seeds reached the best found in 89 and 86 evaluations against 294 and 233 (the median, 18, the
+same), scenario 2 on 5 of 5 seeds against 4 (median 179 evaluations against 219), scenario 1's
+median final 91.29 against 91.25 (one seed at 92.09, within the target). An earlier version
+dialled every new depot best at priority 1 and made scenario 1 and 2 runs converge early in the
+full comparison (``bench/results/compare_dial_reverted.md``); this one dials once a depot, at
+the agents' common priority.
 """
 
 from __future__ import annotations
+
+import contextlib
 
 import numpy as np
 
@@ -49,6 +62,7 @@ class StopSweepImprover:
 
     def __init__(self) -> None:
         self.swept: set[str] = set()
+        self.dialled: set[float] = set()  # depots whose first feasible plan was dialled
         self.grids = {0: 0, 1: 0}  # passes over each stop so far: its next grid's shift
 
     @staticmethod
@@ -83,8 +97,27 @@ class StopSweepImprover:
         reached = min(m.eval_index for m in feasible if m.objective_min <= best + STALL_MIN)
         return max(m.eval_index for m in pop) - reached >= capacity
 
+    def to_dial(self, pop: list[Member]) -> Member | None:
+        """The best feasible member of a depot not dialled yet."""
+        return next((m for m in pop if m.feasible and m.params[DEPOT] not in self.dialled), None)
+
+    def dial(self, m: Member, ctx: Context) -> None:
+        """``m``'s waits brought down where its stops are: w2 (the mission's last wait) to its
+        least feasible whole minute, then w1 at that (about twelve evaluations). The plans it
+        evaluates stay sweepable: a dial is not a sweep."""
+        self.dialled.add(m.params[DEPOT])
+        r = ctx.space.to_road(m.params)
+        for gene in (W[1], W[0]):
+            least = self.least_wait(r, gene, ctx, sweeping=False)
+            if least is not None:
+                r[gene] = ctx.space.to_road(least.params)[gene]
+
     def step(self, ctx: Context) -> None:
         pop = ctx.population()
+        if warmed_up(pop) and (m := self.to_dial(pop)) is not None:
+            with contextlib.suppress(_Stopped):
+                self.dial(m, ctx)
+            return
         ready = warmed_up(pop) and self.stalled(pop, ctx.capacity)
         starts = self.starts(pop) if ready else []
         if not starts:
@@ -127,9 +160,10 @@ class StopSweepImprover:
                 best = m
         return best
 
-    def least_wait(self, r: np.ndarray, gene: int, ctx: Context) -> Member | None:
+    def least_wait(self, r: np.ndarray, gene: int, ctx: Context, sweeping: bool = True) -> Member | None:
         """Evaluate down to the feasible plan with the least whole-minute wait ``gene`` at road
-        point ``r``: the best feasible plan evaluated on the way (None if none)."""
+        point ``r``: the best feasible plan evaluated on the way (None if none). A sweep's plans
+        are not swept again."""
         lo, hi = ctx.space.road_bounds()
         w_lo, w_hi = round(lo[gene]), round(hi[gene])
 
@@ -142,7 +176,8 @@ class StopSweepImprover:
             (m,) = ctx.evaluate([plan])
             if m is None:
                 raise _Stopped
-            self.swept.add(m.key)
+            if sweeping:
+                self.swept.add(m.key)
             if m.feasible and (not best or m.objective_min < best[0].objective_min):
                 best[:] = [m]
             return m.feasible
