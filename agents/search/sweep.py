@@ -69,9 +69,10 @@ class StopSweepImprover:
     def positions(lo: float, hi: float, grid: int) -> np.ndarray:
         """Grid ``grid``'s POSITIONS points over a section [lo, hi]: cell centres first, then
         each grid shifted by SHIFT of a cell from the one before (a low-discrepancy sequence),
-        so that successive passes over a stop ask new positions. Measured on scenario 2 (an asynchronous run,
-        dev seed 101): with one fixed grid eight sweeps asked stop 2 at the same five points,
-        none in the 0.7 km-wide basin (8.4-9.1 km) the grid's spacing of 1.4 km steps over."""
+        so that successive passes over a stop ask new positions. Measured on scenario 2 (an
+        asynchronous run, dev seed 101): with one fixed grid eight sweeps asked stop 2 at the
+        same five points, none in the 0.7 km-wide basin (8.4-9.1 km) the grid's spacing of 1.4
+        km steps over."""
         offset = (0.5 + grid * SHIFT) % 1.0
         return lo + (np.arange(POSITIONS) + offset) * (hi - lo) / POSITIONS
 
