@@ -115,12 +115,14 @@ class StopSweepImprover:
 
     def step(self, ctx: Context) -> None:
         pop = ctx.population()
-        if warmed_up(pop) and (m := self.to_dial(pop)) is not None:
+        if not warmed_up(pop):
+            ctx.wait_for_change(2.0)
+            return
+        if (m := self.to_dial(pop)) is not None:
             with contextlib.suppress(_Stopped):
                 self.dial(m, ctx)
             return
-        ready = warmed_up(pop) and self.stalled(pop, ctx.capacity)
-        starts = self.starts(pop) if ready else []
+        starts = self.starts(pop) if self.stalled(pop, ctx.capacity) else []
         if not starts:
             ctx.wait_for_change(2.0)
             return
@@ -150,16 +152,15 @@ class StopSweepImprover:
         at each: the best feasible plan found (None if none)."""
         lo, hi = ctx.space.road_bounds()
         grid, self.grids[stop] = self.grids[stop], self.grids[stop] + 1
-        best: Member | None = None
+        found = []
         for s in self.positions(lo[stop], hi[stop], grid):
             if abs(s - base[stop]) < 0.5 * (hi[stop] - lo[stop]) / POSITIONS:
                 continue  # the base's own neighbourhood: the local searches' part
             r = base.copy()
             r[stop] = s
-            m = self.least_wait(r, W[stop], ctx)
-            if m is not None and (best is None or m.objective_min < best.objective_min):
-                best = m
-        return best
+            if (m := self.least_wait(r, W[stop], ctx)) is not None:
+                found.append(m)
+        return least_objective(found)
 
     def least_wait(self, r: np.ndarray, gene: int, ctx: Context, sweeping: bool = True) -> Member | None:
         """Evaluate down to the feasible plan with the least whole-minute wait ``gene`` at road
@@ -168,7 +169,7 @@ class StopSweepImprover:
         lo, hi = ctx.space.road_bounds()
         w_lo, w_hi = round(lo[gene]), round(hi[gene])
 
-        best: list[Member] = []
+        found: list[Member] = []
 
         def feasible(w: int) -> bool:
             plan = with_wait(r, gene, w, ctx)
@@ -179,8 +180,8 @@ class StopSweepImprover:
                 raise _Stopped
             if sweeping:
                 self.swept.add(m.key)
-            if m.feasible and (not best or m.objective_min < best[0].objective_min):
-                best[:] = [m]
+            if m.feasible:
+                found.append(m)
             return m.feasible
 
         w0 = min(max(round(r[gene]), w_lo), w_hi)
@@ -196,7 +197,7 @@ class StopSweepImprover:
                 above = mid
             else:
                 below = mid
-        return best[0] if best else None
+        return least_objective(found)
 
     @staticmethod
     def longest_within_energy(r: np.ndarray, gene: int, w0: int, w_hi: int, ctx: Context) -> int:
@@ -206,6 +207,11 @@ class StopSweepImprover:
             if ctx.space.over_energy_mj(with_wait(r, gene, w, ctx)) == 0:
                 return w
         return w0
+
+
+def least_objective(members: list[Member]) -> Member | None:
+    """The member of least objective (the first of ties), None of none."""
+    return min(members, key=lambda m: m.objective_min, default=None)
 
 
 def with_wait(r: np.ndarray, gene: int, w: int, ctx: Context) -> list[float]:
