@@ -1069,3 +1069,40 @@ def test_the_stop_sweep_takes_the_best_unswept_member_of_each_depot(space: Param
     assert [m.key for m in agent.starts(pop)] == ["d1-0", "d2-0"]
     agent.swept |= {"d1-0", "d2-0", "d2-1"}
     assert [m.key for m in agent.starts(pop)] == ["d1-1", "d2-2"]
+
+
+def test_a_sweep_pass_bisects_its_positions_side_by_side_at_the_front_of_the_queue(space: ParamSpace) -> None:
+    """A pass's bisections are independent: a sweep from the run's best asks, each round, the
+    next wait of every position still open as one batch at priority 1 (both workers busy, not a
+    pass's thirty-odd evaluations one at a time); a sweep from any other member, and a dial,
+    ask one job at a time at the common 0."""
+    lo, hi = space.road_bounds()
+
+    def waits(x: list[float]) -> tuple[float, bool]:
+        w1, w2 = space.to_road(x)[2:4]
+        return float(w1 + w2), bool(w2 >= 8 and w1 >= 5)
+
+    batches: list[tuple[int, int]] = []  # (size, priority) of each evaluate()
+
+    class Recording(FakeContext):
+        def evaluate(self, candidates: list[list[float]]) -> list[Member | None]:
+            batches.append((len(candidates), self.priority))
+            return super().evaluate(candidates)
+
+    start = space.from_road(np.array([(lo[0] + hi[0]) / 2, lo[1] + 0.05 * (hi[1] - lo[1]), 30.0, 30.0, 2.0]))
+    ctx = Recording(space, waits)
+    ctx.members = {"s": member("s", start, 60.0, eval_index=20)}
+    agent = StopSweepImprover()
+    agent.step(ctx)  # the dial: one plan at a time, its w1 waiting for its w2
+    assert batches and all(b == (1, 0) for b in batches)
+    dialled = len(batches)
+    ctx.members.update(_stalled(space, ctx.capacity))
+    agent.step(ctx)
+    sweep = batches[dialled:]
+    assert sweep[0] == (POSITIONS - 1, 1)  # stop 2 at every grid point but the start's own
+    assert all(p == 1 for _, p in sweep) and max(n for n, _ in sweep) == POSITIONS - 1
+    assert sum(n for n, _ in sweep) > 2 * len(sweep)  # rounds of several plans, not one by one
+    assert ctx.priority == 0  # the sweep over: back to the agents' common priority
+    swept = len(batches)
+    agent.step(ctx)  # the next member down, not the run's best
+    assert len(batches) > swept and all(b == (1, 0) for b in batches[swept:])
