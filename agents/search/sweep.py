@@ -24,22 +24,6 @@ with each sweep from its member only, the second move waited for the run to stal
 652, 283, 220 and never; scenarios 1 and 3 unchanged to a few evaluations). The local
 searches then polish whatever the sweep found that beats their starting points.
 
-A pass's bisections are independent, and a sweep from the run's best (or a plan that ties it,
-as the ranking's 0.01-minute steps count ties: scenario 2's plateau holds dozens) runs them
-side by side (``together``): each round asks the next wait of every position still open as one
-batch, at priority 1 like the NM's polish of the best. One job at a time at the common
-priority, in turns with four other agents, the three passes that take scenario 2 off its
-plateau (stop 2: nothing; stop 1: 23.3; stop 2: 0.13) took 13-20 s after it stalled there,
-longer than the GA's whole run; asynchronous, A-Teams rerun on the comparison's seeds 0-4
-against its GA runs, scenario 2's time to the GA's final went to a median 0.66 of the GA's time
-from 1.07 (0.90 with the front for the run's best alone, not its ties). A sweep from any other
-member asks one job at a time at 0, as before: every sweep at the front took so many of the
-evaluations that the polishes of scenarios 1 and 3 ran out of their convergence window (the
-comparison's seeds 0-4, A-Teams alone: scenario 1's finals 91.31-92.58 against 91.24-91.40). In
-lockstep, where a sweep runs whole in its turn, only the order of its evaluations changed (dev
-seeds 100-104: the same finals; scenario 2's best found after a median 185 evaluations against
-179).
-
 Before any of that, from the warm-up on, each depot's first feasible plan (as the sweep sees the
 pool) is dialled where its stops are: w2, then w1, brought down to its least feasible minute
 (``dial``, about twelve evaluations, once a depot). From 12 random scenario 3 plans that alone
@@ -55,30 +39,22 @@ the agents' common priority.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Generator
 
 import numpy as np
 
 from agents.search.base import Context, warmed_up
 from agents.search.space import DEPOT
 from population_store.protocol import Member
-from population_store.ranking import IMPROVEMENT_MIN
 
 POSITIONS = 6
 MAX_PASSES = 6  # of one sweep: stop 2, stop 1, then on while a pass moves the base
 SHIFT = (5**0.5 - 1) / 2  # each pass's grid moves by this fraction of its spacing (golden ratio)
-PRIORITY = 1  # of a sweep's jobs (the dials' go at the agents' common 0)
 STALL_MIN = 1.0  # progress smaller than this (the comparison's tolerance) is a stalled run
 W = {0: 2, 1: 3}  # road coordinates: stop i's own wait
 
 
 class _Stopped(Exception):
     """An evaluation came back None: rejected, or the run stopped."""
-
-
-# A bisection of one wait: yields the plans it asks for, is sent each one's evaluated Member,
-# and returns the best feasible plan it saw (None if none).
-Bisection = Generator[list[float], Member, Member | None]
 
 
 class StopSweepImprover:
@@ -88,7 +64,6 @@ class StopSweepImprover:
         self.swept: set[str] = set()
         self.dialled: set[float] = set()  # depots whose first feasible plan was dialled
         self.grids = {0: 0, 1: 0}  # passes over each stop so far: its next grid's shift
-        self.front = False  # whether this sweep is from the run's best (or a tie): its jobs go first
 
     @staticmethod
     def positions(lo: float, hi: float, grid: int) -> np.ndarray:
@@ -153,13 +128,10 @@ class StopSweepImprover:
             return
         start = starts[0]
         self.swept.add(start.key)
-        self.front = start.objective_min <= next(m for m in pop if m.feasible).objective_min + IMPROVEMENT_MIN
-        ctx.priority = PRIORITY if self.front else 0
         try:
-            with contextlib.suppress(_Stopped):
-                self.sweep(start, ctx)
-        finally:
-            ctx.priority = 0
+            self.sweep(start, ctx)
+        except _Stopped:
+            return
 
     def sweep(self, start: Member, ctx: Context) -> None:
         """Stop 2 of ``start``, then stop 1, at the points of their next grids, each wait
@@ -180,77 +152,48 @@ class StopSweepImprover:
         at each: the best feasible plan found (None if none)."""
         lo, hi = ctx.space.road_bounds()
         grid, self.grids[stop] = self.grids[stop], self.grids[stop] + 1
-        points = []
+        found = []
         for s in self.positions(lo[stop], hi[stop], grid):
             if abs(s - base[stop]) < 0.5 * (hi[stop] - lo[stop]) / POSITIONS:
                 continue  # the base's own neighbourhood: the local searches' part
             r = base.copy()
             r[stop] = s
-            points.append(r)
-        searches = [self.bisection(r, W[stop], ctx) for r in points]
-        found = self.together(searches, ctx) if self.front else [self.together([b], ctx)[0] for b in searches]
-        return least_objective([m for m in found if m is not None])
+            if (m := self.least_wait(r, W[stop], ctx)) is not None:
+                found.append(m)
+        return least_objective(found)
 
     def least_wait(self, r: np.ndarray, gene: int, ctx: Context, sweeping: bool = True) -> Member | None:
         """Evaluate down to the feasible plan with the least whole-minute wait ``gene`` at road
-        point ``r``: the best feasible plan evaluated on the way (None if none)."""
-        (found,) = self.together([self.bisection(r, gene, ctx)], ctx, sweeping)
-        return found
-
-    def together(self, searches: list[Bisection], ctx: Context, sweeping: bool = True) -> list[Member | None]:
-        """Run bisections side by side: each round evaluates the next plan of every one still
-        going as one batch, so that a pass keeps both workers busy (one after the other, a
-        pass's thirty-odd evaluations went one at a time). A sweep's plans are not swept again."""
-        results: list[Member | None] = [None] * len(searches)
-        asked: dict[int, list[float]] = {}
-
-        def advance(i: int, m: Member | None) -> None:
-            try:
-                asked[i] = next(searches[i]) if m is None else searches[i].send(m)
-            except StopIteration as done:
-                asked.pop(i, None)
-                results[i] = done.value
-
-        for i in range(len(searches)):
-            advance(i, None)
-        while asked:
-            order = list(asked)
-            members = ctx.evaluate([asked[i] for i in order])
-            if any(m is None for m in members):
-                raise _Stopped
-            for i, m in zip(order, members, strict=True):
-                assert m is not None
-                if sweeping:
-                    self.swept.add(m.key)
-                advance(i, m)
-        return results
-
-    def bisection(self, r: np.ndarray, gene: int, ctx: Context) -> Bisection:
-        """Down to the least feasible whole-minute wait ``gene`` at road point ``r``: from r's
-        own wait where that is feasible, else from the longest within the UGV's energy."""
+        point ``r``: the best feasible plan evaluated on the way (None if none). A sweep's plans
+        are not swept again."""
         lo, hi = ctx.space.road_bounds()
         w_lo, w_hi = round(lo[gene]), round(hi[gene])
+
         found: list[Member] = []
 
-        def feasible(w: int) -> Generator[list[float], Member, bool]:
+        def feasible(w: int) -> bool:
             plan = with_wait(r, gene, w, ctx)
             if ctx.space.over_energy_mj(plan) > 0:
                 return False
-            m = yield plan
+            (m,) = ctx.evaluate([plan])
+            if m is None:
+                raise _Stopped
+            if sweeping:
+                self.swept.add(m.key)
             if m.feasible:
                 found.append(m)
             return m.feasible
 
         w0 = min(max(round(r[gene]), w_lo), w_hi)
-        if (yield from feasible(w0)):
+        if feasible(w0):
             below, above = w_lo - 1, w0  # known infeasible (virtual), known feasible
-        elif (top := self.longest_within_energy(r, gene, w0, w_hi, ctx)) > w0 and (yield from feasible(top)):
+        elif (top := self.longest_within_energy(r, gene, w0, w_hi, ctx)) > w0 and feasible(top):
             below, above = w0, top
         else:
             return None
         while above - below > 1:
             mid = (below + above) // 2
-            if (yield from feasible(mid)):
+            if feasible(mid):
                 above = mid
             else:
                 below = mid
