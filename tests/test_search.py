@@ -984,6 +984,44 @@ def test_the_stop_sweep_dials_each_depots_first_feasible_plan_before_the_run_sta
     assert min(m.objective_min for m in ctx.population() if m.feasible and m.params[6] == 3.0) == 13.0
 
 
+def test_the_dial_asks_two_waits_a_round_at_priority_1_and_finds_the_least_feasible(
+    space: ParamSpace,
+) -> None:
+    """A depot's first plan is dialled in rounds of two waits side by side, leased first: the
+    interval cut in three each round, so the least feasible minutes (29 and 5 here, from 31 and
+    30) come in fewer rounds than one wait at a time, and as the same plans a bisection finds."""
+    lo, hi = space.road_bounds()
+
+    def waits(x: list[float]) -> tuple[float, bool]:
+        w1, w2 = space.to_road(x)[2:4]
+        return float(w1 + w2), bool(w2 >= 29 and w1 >= 5)
+
+    mid = (lo + hi) / 2
+    first = space.from_road(np.array([mid[0], mid[1], 30.0, 31.0, 3.0]))
+    ctx = FakeContext(space, waits)
+    ctx.members = {"f": member("f", first, 61.0, eval_index=20)}
+    rounds: list[tuple[int, int]] = []
+    evaluate = ctx.evaluate
+
+    def batched(candidates: list[list[float]]) -> list[Member | None]:
+        rounds.append((len(candidates), ctx.priority))
+        return evaluate(candidates)
+
+    ctx.evaluate = batched  # type: ignore[method-assign]
+    StopSweepImprover().step(ctx)
+    best = ctx.population()[0]
+    assert best.objective_min == 34.0 and list(space.to_road(best.params)[2:4]) == [5.0, 29.0]
+    assert rounds and all(p == 1 for _, p in rounds) and max(n for n, _ in rounds) == 2
+    # One wait at a time, the same dial takes a round per evaluation.
+    one = FakeContext(space, waits, members={"f": member("f", first, 61.0, eval_index=20)})
+    agent = StopSweepImprover()
+    for gene in (3, 2):
+        r = space.to_road(one.population()[0].params)
+        agent.least_wait(r, gene, one, sweeping=False, together=1)
+    assert min(m.objective_min for m in one.population() if m.feasible) == 34.0
+    assert len(rounds) < len(one.asked)
+
+
 def _stalled(space: ParamSpace, capacity: int) -> dict[str, Member]:
     """An infeasible member evaluated a round after the others: the run has stalled."""
     x = space.from_road(np.array([*space.road_bounds()[0][:4], 3.0]))

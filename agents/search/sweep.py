@@ -32,8 +32,19 @@ seeds reached the best found in 89 and 86 evaluations against 294 and 233 (the m
 same), scenario 2 on 5 of 5 seeds against 4 (median 179 evaluations against 219), scenario 1's
 median final 91.29 against 91.25 (one seed at 92.09, within the target). An earlier version
 dialled every new depot best at priority 1 and made scenario 1 and 2 runs converge early in the
-full comparison (``bench/results/compare_dial_reverted.md``); this one dials once a depot, at
-the agents' common priority.
+full comparison (``bench/results/compare_dial_reverted.md``); this one dials once a depot.
+
+A dial asks two waits a round side by side (the interval cut in three: about fourteen evaluations
+in eight rounds against twelve in twelve), at priority 1 like the
+polish of the run's best. One wait at a time at the common priority, each of a dial's twelve
+evaluations waited its turn behind four other agents in an asynchronous run (the lockstep runs
+a dial whole in its turn and never showed it): on scenario 3, comparison seed 1, depot 2's dial
+took evaluations 20-82 and depot 3's, the one that reaches the target, only began after it.
+Asynchronous runs, dev seeds 100-104, against one wait at a time at 0: scenario 3's evaluations
+to the best-found target 219/52/48/45/26 against 101/115/47/97/47 (median 48 against 97),
+scenario 1's 93/168/298/175/182 against 85/158/507/229/270 (finals 91.25-91.29 against
+91.24-91.34), scenario 2's 285/309/291/429/never against 293/344/337/381/never (one seed on the
+plateau in both).
 """
 
 from __future__ import annotations
@@ -51,6 +62,7 @@ MAX_PASSES = 6  # of one sweep: stop 2, stop 1, then on while a pass moves the b
 SHIFT = (5**0.5 - 1) / 2  # each pass's grid moves by this fraction of its spacing (golden ratio)
 STALL_MIN = 1.0  # progress smaller than this (the comparison's tolerance) is a stalled run
 W = {0: 2, 1: 3}  # road coordinates: stop i's own wait
+DIAL_TOGETHER = 2  # waits a round of a dial, side by side (two workers' worth)
 
 
 class _Stopped(Exception):
@@ -109,7 +121,7 @@ class StopSweepImprover:
         self.dialled.add(m.params[DEPOT])
         r = ctx.space.to_road(m.params)
         for gene in (W[1], W[0]):
-            least = self.least_wait(r, gene, ctx, sweeping=False)
+            least = self.least_wait(r, gene, ctx, sweeping=False, together=DIAL_TOGETHER)
             if least is not None:
                 r[gene] = ctx.space.to_road(least.params)[gene]
 
@@ -119,6 +131,7 @@ class StopSweepImprover:
             ctx.wait_for_change(2.0)
             return
         if (m := self.to_dial(pop)) is not None:
+            ctx.priority = 1
             with contextlib.suppress(_Stopped):
                 self.dial(m, ctx)
             return
@@ -128,6 +141,7 @@ class StopSweepImprover:
             return
         start = starts[0]
         self.swept.add(start.key)
+        ctx.priority = 0
         try:
             self.sweep(start, ctx)
         except _Stopped:
@@ -162,41 +176,51 @@ class StopSweepImprover:
                 found.append(m)
         return least_objective(found)
 
-    def least_wait(self, r: np.ndarray, gene: int, ctx: Context, sweeping: bool = True) -> Member | None:
+    def least_wait(
+        self, r: np.ndarray, gene: int, ctx: Context, sweeping: bool = True, together: int = 1
+    ) -> Member | None:
         """Evaluate down to the feasible plan with the least whole-minute wait ``gene`` at road
-        point ``r``: the best feasible plan evaluated on the way (None if none). A sweep's plans
-        are not swept again."""
+        point ``r``: the best feasible plan evaluated on the way (None if none). ``together``
+        waits a round, evaluated as one batch (the interval cut into ``together + 1`` parts;
+        1 is a bisection). A sweep's plans are not swept again."""
         lo, hi = ctx.space.road_bounds()
         w_lo, w_hi = round(lo[gene]), round(hi[gene])
 
         found: list[Member] = []
 
-        def feasible(w: int) -> bool:
-            plan = with_wait(r, gene, w, ctx)
-            if ctx.space.over_energy_mj(plan) > 0:
-                return False
-            (m,) = ctx.evaluate([plan])
-            if m is None:
-                raise _Stopped
-            if sweeping:
-                self.swept.add(m.key)
-            if m.feasible:
-                found.append(m)
-            return m.feasible
+        def feasible(ws: list[int]) -> list[bool]:
+            plans = [with_wait(r, gene, w, ctx) for w in ws]
+            within = [ctx.space.over_energy_mj(p) == 0 for p in plans]
+            asked = [p for p, ok in zip(plans, within, strict=True) if ok]
+            results = iter(ctx.evaluate(asked) if asked else [])
+            out = []
+            for ok in within:
+                m = next(results) if ok else None
+                if ok and m is None:
+                    raise _Stopped
+                if m is not None and sweeping:
+                    self.swept.add(m.key)
+                if m is not None and m.feasible:
+                    found.append(m)
+                out.append(m is not None and m.feasible)
+            return out
+
+        def cuts(below: int, above: int, parts: int) -> list[int]:
+            """The whole minutes that cut (below, above) into ``parts`` parts."""
+            return sorted({below + (above - below) * i // parts for i in range(1, parts)} - {below, above})
 
         w0 = min(max(round(r[gene]), w_lo), w_hi)
-        if feasible(w0):
-            below, above = w_lo - 1, w0  # known infeasible (virtual), known feasible
-        elif (top := self.longest_within_energy(r, gene, w0, w_hi, ctx)) > w0 and feasible(top):
+        first = [w0, *cuts(w_lo - 1, w0, together)]
+        ok0, *oks = feasible(first)
+        if ok0:  # w_lo - 1 known infeasible (virtual), w0 known feasible
+            below, above = narrowed(w_lo - 1, w0, first[1:], oks)
+        elif (top := self.longest_within_energy(r, gene, w0, w_hi, ctx)) > w0 and feasible([top])[0]:
             below, above = w0, top
         else:
-            return None
+            return least_objective(found)
         while above - below > 1:
-            mid = (below + above) // 2
-            if feasible(mid):
-                above = mid
-            else:
-                below = mid
+            ws = cuts(below, above, together + 1)
+            below, above = narrowed(below, above, ws, feasible(ws))
         return least_objective(found)
 
     @staticmethod
@@ -207,6 +231,14 @@ class StopSweepImprover:
             if ctx.space.over_energy_mj(with_wait(r, gene, w, ctx)) == 0:
                 return w
         return w0
+
+
+def narrowed(below: int, above: int, ws: list[int], oks: list[bool]) -> tuple[int, int]:
+    """(below, above), an infeasible and a feasible wait, narrowed by waits ``ws`` between them
+    found feasible or not (``oks``): the least feasible one, and the most infeasible under it."""
+    above = min([w for w, ok in zip(ws, oks, strict=True) if ok], default=above)
+    below = max([w for w, ok in zip(ws, oks, strict=True) if not ok and w < above], default=below)
+    return below, above
 
 
 def least_objective(members: list[Member]) -> Member | None:
