@@ -26,7 +26,7 @@ searches then polish whatever the sweep found that beats their starting points.
 
 Before any of that, from the warm-up on, each depot's first feasible plan (as the sweep sees the
 pool) is dialled where its stops are: w2, then w1, brought down to its least feasible minute
-(``dial``, about twelve evaluations, once a depot). From 12 random scenario 3 plans that alone
+(``dial``, about fourteen evaluations, once a depot). From 12 random scenario 3 plans that alone
 takes a depot-3 plan to 0.05-0.64 min. Lockstep, dev seeds 100-104: scenario 3's two slowest
 seeds reached the best found in 89 and 86 evaluations against 294 and 233 (the median, 18, the
 same), scenario 2 on 5 of 5 seeds against 4 (median 179 evaluations against 219), scenario 1's
@@ -44,7 +44,11 @@ Asynchronous runs, dev seeds 100-104, against one wait at a time at 0: scenario 
 to the best-found target 219/52/48/45/26 against 101/115/47/97/47 (median 48 against 97),
 scenario 1's 93/168/298/175/182 against 85/158/507/229/270 (finals 91.25-91.29 against
 91.24-91.34), scenario 2's 285/309/291/429/never against 293/344/337/381/never (one seed on the
-plateau in both).
+plateau in both). The full comparison with it (``bench/results/compare.md``): scenario 3's
+evaluations to its target 26 against 32 (CMA-ES 26), scenario 2's bar 1 1.01 against 1.07, and
+one scenario 2 seed converged on the plateau (22.82), which the run before had not. In lockstep,
+where a dial runs whole in its turn, two waits a round only cost evaluations (scenario 2's
+target after a median 226 against 179).
 """
 
 from __future__ import annotations
@@ -116,8 +120,8 @@ class StopSweepImprover:
 
     def dial(self, m: Member, ctx: Context) -> None:
         """``m``'s waits brought down where its stops are: w2 (the mission's last wait) to its
-        least feasible whole minute, then w1 at that (about twelve evaluations). The plans it
-        evaluates stay sweepable: a dial is not a sweep."""
+        least feasible whole minute, then w1 at that (about fourteen evaluations in eight
+        rounds). The plans it evaluates stay sweepable: a dial is not a sweep."""
         self.dialled.add(m.params[DEPOT])
         r = ctx.space.to_road(m.params)
         for gene in (W[1], W[0]):
