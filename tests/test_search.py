@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -952,6 +953,16 @@ def test_the_stop_sweep_sweeps_the_other_stop_from_what_a_pass_found(space: Para
     assert agent.grids == {1: 2, 0: 1}  # stop 2, stop 1 from there, stop 2 again: nothing better
 
 
+def least_waits(space: ParamSpace, w1: int, w2: int) -> Callable[[list[float]], tuple[float, bool]]:
+    """An objective of the waits alone: w1 + w2, feasible from the least waits ``w1``, ``w2``."""
+
+    def waits(x: list[float]) -> tuple[float, bool]:
+        a, b = space.to_road(x)[2:4]
+        return float(a + b), bool(b >= w2 and a >= w1)
+
+    return waits
+
+
 def test_the_stop_sweep_dials_each_depots_first_feasible_plan_before_the_run_stalls(
     space: ParamSpace,
 ) -> None:
@@ -960,11 +971,7 @@ def test_the_stop_sweep_dials_each_depots_first_feasible_plan_before_the_run_sta
     minute (here 8 and 5) while the run is far from stalled; once a depot, and the plans it
     found are swept later like any other."""
     lo, hi = space.road_bounds()
-
-    def waits(x: list[float]) -> tuple[float, bool]:
-        w1, w2 = space.to_road(x)[2:4]
-        return float(w1 + w2), bool(w2 >= 8 and w1 >= 5)
-
+    waits = least_waits(space, w1=5, w2=8)
     mid = (lo + hi) / 2
     first = space.from_road(np.array([mid[0], mid[1], 30.0, 30.0, 2.0]))
     ctx = FakeContext(space, waits)
@@ -991,11 +998,7 @@ def test_the_dial_asks_two_waits_a_round_at_priority_1_and_finds_the_least_feasi
     interval cut in three each round, so the least feasible minutes (29 and 5 here, from 31 and
     30) come in fewer rounds than one wait at a time, and as the same plans a bisection finds."""
     lo, hi = space.road_bounds()
-
-    def waits(x: list[float]) -> tuple[float, bool]:
-        w1, w2 = space.to_road(x)[2:4]
-        return float(w1 + w2), bool(w2 >= 29 and w1 >= 5)
-
+    waits = least_waits(space, w1=5, w2=29)
     mid = (lo + hi) / 2
     first = space.from_road(np.array([mid[0], mid[1], 30.0, 31.0, 3.0]))
     ctx = FakeContext(space, waits)
