@@ -34,11 +34,11 @@ median final 91.29 against 91.25 (one seed at 92.09, within the target). An earl
 dialled every new depot best at priority 1 and made scenario 1 and 2 runs converge early in the
 full comparison (``bench/results/compare_dial_reverted.md``); this one dials once a depot.
 
-A dial asks two waits a round side by side (the interval cut in three: about fourteen evaluations
-in eight rounds against twelve in twelve), at priority 1 like the
-polish of the run's best. One wait at a time at the common priority, each of a dial's twelve
-evaluations waited its turn behind four other agents in an asynchronous run (the lockstep runs
-a dial whole in its turn and never showed it): on scenario 3, comparison seed 1, depot 2's dial
+A dial asks two waits a round side by side (the interval cut in three: about fourteen
+evaluations in eight rounds against twelve in twelve), at priority 1 like the polish of the
+run's best. One wait at a time at the common priority, each of a dial's twelve evaluations
+waited its turn behind four other agents in an asynchronous run (the lockstep runs a dial whole
+in its turn and never showed it): on scenario 3, comparison seed 1, depot 2's dial
 took evaluations 20-82 and depot 3's, the one that reaches the target, only began after it.
 Asynchronous runs, dev seeds 100-104, against one wait at a time at 0: scenario 3's evaluations
 to the best-found target 219/52/48/45/26 against 101/115/47/97/47 (median 48 against 97),
@@ -214,7 +214,7 @@ class StopSweepImprover:
             return sorted({below + (above - below) * i // parts for i in range(1, parts)} - {below, above})
 
         w0 = min(max(round(r[gene]), w_lo), w_hi)
-        first = [w0, *cuts(w_lo - 1, w0, together)]
+        first = [w0, *cuts(w_lo - 1, w0, together)]  # w0 and, with it, together - 1 waits under it
         ok0, *oks = feasible(first)
         if ok0:  # w_lo - 1 known infeasible (virtual), w0 known feasible
             below, above = narrowed(w_lo - 1, w0, first[1:], oks)
