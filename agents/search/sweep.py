@@ -209,10 +209,6 @@ class StopSweepImprover:
                 out.append(m is not None and m.feasible)
             return out
 
-        def cuts(below: int, above: int, parts: int) -> list[int]:
-            """The whole minutes that cut (below, above) into ``parts`` parts."""
-            return sorted({below + (above - below) * i // parts for i in range(1, parts)} - {below, above})
-
         w0 = min(max(round(r[gene]), w_lo), w_hi)
         first = [w0, *cuts(w_lo - 1, w0, together)]  # w0 and, with it, together - 1 waits under it
         ok0, *oks = feasible(first)
@@ -235,6 +231,11 @@ class StopSweepImprover:
             if ctx.space.over_energy_mj(with_wait(r, gene, w, ctx)) == 0:
                 return w
         return w0
+
+
+def cuts(below: int, above: int, parts: int) -> list[int]:
+    """The whole minutes that cut (below, above) into ``parts`` parts (none for 1)."""
+    return sorted({below + (above - below) * i // parts for i in range(1, parts)} - {below, above})
 
 
 def narrowed(below: int, above: int, ws: list[int], oks: list[bool]) -> tuple[int, int]:
