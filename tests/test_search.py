@@ -102,9 +102,10 @@ def runs_out_of_work(agent: object, ctx: FakeContext, steps: int, idle: int) -> 
 
 
 def sweeper() -> StopSweepImprover:
-    """A sweep whose depots are all dialled already: the tests of the sweep itself."""
+    """A sweep whose depots are all dialled and scouted already: the tests of the sweep itself."""
     agent = StopSweepImprover()
     agent.dialled |= {1.0, 2.0, 3.0}
+    agent.scouted |= {1.0, 2.0, 3.0}
     return agent
 
 
@@ -1081,6 +1082,76 @@ def test_the_stop_sweep_dials_up_to_the_longest_wait_within_the_ugvs_energy(
     expected = {round(s2, 6) for s2 in positions if within(s2, 10)}
     found = {round(float(space.to_road(x)[1]), 6) for x in ctx.asked if x[5] == 10}
     assert expected and found == expected
+
+
+def test_a_stalled_sweep_scouts_a_depot_without_a_feasible_plan_at_its_longest_waits(
+    screened_space: ParamSpace,
+) -> None:
+    """Scenario 1's needle: depot 3 feasible only with w1 at its bound, stop 1 in a 0.8 km
+    stretch and stop 2 at its section's start, every plan around it a target short. A stalled
+    sweep grids both stops of each depot with no feasible plan, every point at the longest
+    waits within the UGV's energy (w2 given up first), a row of stop 2's points a batch at
+    priority 1, until a row has a feasible plan; a depot once. The dial then brings w2 down."""
+    space = screened_space
+    lo, hi = space.road_bounds()
+
+    def needle(x: list[float]) -> tuple[float, bool]:
+        s1, s2, w1, w2, d = space.to_road(x)
+        if d == 1.0:
+            return 90.0 + w2, True
+        return 35.0 + w2, bool(d == 3.0 and w1 == 50 and 2.55 <= s1 <= 3.35 and s2 <= lo[1] + 0.05)
+
+    d1 = space.from_road(np.array([lo[0], lo[1], 10.0, 10.0, 1.0]))
+    ctx = FakeContext(space, needle)
+    ctx.members = {"d1": member("d1", d1, 100.0), **_stalled(space, ctx.capacity)}
+    rounds: list[tuple[int, int]] = []
+    evaluate = ctx.evaluate
+
+    def batched(candidates: list[list[float]]) -> list[Member | None]:
+        rounds.append((len(candidates), ctx.priority))
+        return evaluate(candidates)
+
+    ctx.evaluate = batched  # type: ignore[method-assign]
+    agent = sweeper()
+    agent.dialled -= {3.0}
+    agent.scouted -= {2.0, 3.0}
+    agent.step(ctx)  # depot 2 first: nowhere feasible, so the whole grid
+    road = [space.to_road(x) for x in ctx.asked]
+    assert agent.scouted == {1.0, 2.0} and all(r[4] == 2.0 for r in road)
+    assert all(p == 1 for _, p in rounds) and all(space.over_energy_mj(x) == 0.0 for x in ctx.asked)
+    grids = [StopSweepImprover.scout_positions(lo[i], hi[i]) for i in range(2)]
+    for g, a, b in zip(grids, lo[:2], hi[:2], strict=True):  # the section's ends, 0.6 km apart at most
+        assert g[0] == a and g[-1] == b and np.diff(g).max() <= 0.6
+    grid = {(round(float(a), 6), round(float(b), 6)) for a in grids[0] for b in grids[1]}
+    asked = [(round(float(r[0]), 6), round(float(r[1]), 6)) for r in road]
+    assert set(asked) <= grid and len(asked) == len(set(asked)) and len(asked) > len(grid) / 3
+    assert len(rounds) == len({a for a, _ in asked})  # a row of stop 2's points a batch
+
+    def over(r: np.ndarray, gene: int) -> bool:  # with a minute more of this wait
+        return space.over_energy_mj(space.from_road(r + np.eye(5)[gene])) > 0.0
+
+    for r in road:  # the longest waits within the energy, w2 given up first
+        assert r[3] == 50.0 or over(r, 3)
+        assert r[2] == 50.0 or (r[3] == 2.0 and over(r, 2))
+    assert any(r[3] == 50.0 for r in road) and any(r[2] == 50.0 and r[3] < 50.0 for r in road)
+
+    ctx.asked.clear()
+    rounds.clear()
+    agent.step(ctx)
+    road = [space.to_road(x) for x in ctx.asked]
+    assert agent.scouted == {1.0, 2.0, 3.0} and all(r[4] == 3.0 for r in road)
+    row = {round(float(r[0]), 6) for r in road}
+    assert 2.55 <= max(row) <= 3.35 and len(rounds) == len(row)  # ends at the row it found the needle
+    found = [m for m in ctx.population() if m.feasible and m.params[6] == 3.0]
+    assert found and all(list(space.to_road(m.params)[2:4]) == [50.0, 50.0] for m in found)
+
+    ctx.asked.clear()
+    agent.step(ctx)  # depot 3's feasible plan is dialled: w2 to 2, w1 stays at 50
+    best = ctx.population()[0]
+    assert best.params[6] == 3.0 and best.objective_min == 37.0
+    for _ in range(5):
+        agent.step(ctx)
+    assert not any(x[6] == 2.0 for x in ctx.asked)  # a depot is scouted once
 
 
 def test_successive_stop_sweeps_ask_new_positions_spread_over_the_section() -> None:

@@ -49,11 +49,19 @@ evaluations to its target 26 against 32 (CMA-ES 26), scenario 2's bar 1 1.01 aga
 one scenario 2 seed converged on the plateau (22.82), which the run before had not. In lockstep,
 where a dial runs whole in its turn, two waits a round only cost evaluations (scenario 2's
 target after a median 226 against 179).
+
+A stalled run with a depot that has no feasible plan scouts that depot first (``scout``): both
+stops on a grid, the waits at their longest within the UGV's energy, until a row of the grid has
+a feasible plan, which the dial then takes down. On scenario 1 depot 3's only feasible plans are
+a needle at w1 = 50 (35.6-37.0 min, against 91.2 for the best of the other depots in every
+comparison); asynchronous runs, dev seeds 100-104: 5 of 5 reached it (finals 35.59-35.87, its
+target after a median 223 evaluations), against 0 of 5 without the scout (91.25-91.29).
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 
 import numpy as np
 
@@ -66,7 +74,9 @@ MAX_PASSES = 6  # of one sweep: stop 2, stop 1, then on while a pass moves the b
 SHIFT = (5**0.5 - 1) / 2  # each pass's grid moves by this fraction of its spacing (golden ratio)
 STALL_MIN = 1.0  # progress smaller than this (the comparison's tolerance) is a stalled run
 W = {0: 2, 1: 3}  # road coordinates: stop i's own wait
+ROAD_DEPOT = 4  # road coordinates: the depot
 DIAL_TOGETHER = 2  # waits a round of a dial, side by side (two workers' worth)
+SCOUT_KM = 0.6  # a scout's grid: its points at most this far apart along either stop
 
 
 class _Stopped(Exception):
@@ -80,6 +90,7 @@ class StopSweepImprover:
         self.swept: set[str] = set()
         self.dialled: set[float] = set()  # depots whose first feasible plan was dialled
         self.grids = {0: 0, 1: 0}  # passes over each stop so far: its next grid's shift
+        self.scouted: set[float] = set()  # depots scouted (``scout``)
 
     @staticmethod
     def positions(lo: float, hi: float, grid: int) -> np.ndarray:
@@ -139,7 +150,13 @@ class StopSweepImprover:
             with contextlib.suppress(_Stopped):
                 self.dial(m, ctx)
             return
-        starts = self.starts(pop) if self.stalled(pop, ctx.capacity) else []
+        stalled = self.stalled(pop, ctx.capacity)
+        if stalled and (depot := self.to_scout(pop, ctx)) is not None:
+            ctx.priority = 1
+            with contextlib.suppress(_Stopped):
+                self.scout(depot, ctx)
+            return
+        starts = self.starts(pop) if stalled else []
         if not starts:
             ctx.wait_for_change(2.0)
             return
@@ -150,6 +167,58 @@ class StopSweepImprover:
             self.sweep(start, ctx)
         except _Stopped:
             return
+
+    def to_scout(self, pop: list[Member], ctx: Context) -> float | None:
+        """A depot with no feasible member in the pool, not scouted yet (None if none)."""
+        lo, hi = ctx.space.road_bounds()
+        feasible = {m.params[DEPOT] for m in pop if m.feasible}
+        depots = np.arange(lo[ROAD_DEPOT], hi[ROAD_DEPOT] + 0.5)
+        return next((float(d) for d in depots if d not in feasible and d not in self.scouted), None)
+
+    def scout(self, depot: float, ctx: Context) -> None:
+        """A grid over both stops of ``depot``, every point at the longest waits within the UGV's
+        energy (w2 given up first), a row of stop 2's points a batch, until a row has a feasible
+        plan (the dial then brings its waits down). Why: a longer wait is a longer landing window
+        for the UAV, so a depot is feasible at its longest waits if anywhere; and on scenario 1
+        depot 3 is feasible only in a needle there (35.66 min, better than any plan of the other
+        depots, 91.2): w1 = 50, the bound (48 drops a target), stop 1 at 2.75-3.25 km, stop 2
+        within 0.35 km of its section's start (``bench/results/landscape_scenario1_needle_*.md``),
+        every plan around it a target short, so no repair or sweep has a slope to follow to it.
+        The needle is a triangle, 0.8 km of stop 1 wide at stop 2's section start and 0.2 km
+        at 11.57 km: the grid has the sections' ends and points at most SCOUT_KM apart (a grid
+        of cell centres 0.6 km apart missed it in a trial run, dev seed 102). Both were chosen
+        knowing the needle."""
+        self.scouted.add(depot)
+        lo, hi = ctx.space.road_bounds()
+        for s1 in self.scout_positions(lo[0], hi[0]):
+            row = []
+            for s2 in self.scout_positions(lo[1], hi[1]):
+                if (r := self.longest_waits(np.array([s1, s2, hi[2], hi[3], depot]), ctx)) is not None:
+                    row.append(ctx.space.from_road(r))
+            results = ctx.evaluate(row) if row else []
+            if any(m is None for m in results):
+                raise _Stopped
+            if any(m.feasible for m in results if m is not None):
+                return
+
+    @staticmethod
+    def scout_positions(lo: float, hi: float) -> np.ndarray:
+        """A scout's points over a section [lo, hi]: its ends and points between, at most
+        SCOUT_KM apart."""
+        return np.linspace(lo, hi, math.ceil((hi - lo) / SCOUT_KM) + 1)
+
+    @staticmethod
+    def longest_waits(r: np.ndarray, ctx: Context) -> np.ndarray | None:
+        """Road point ``r`` with its waits at their longest within the UGV's energy, w2 brought
+        down first, then w1 (None when even the shortest are over it)."""
+        lo = ctx.space.road_bounds()[0]
+        for gene in (W[1], W[0]):
+            if ctx.space.road_within_energy(r):
+                return r
+            w = StopSweepImprover.longest_within_energy(r, gene, round(lo[gene]), round(r[gene]), ctx)
+            r = r.copy()
+            r[gene] = w
+        return r if ctx.space.road_within_energy(r) else None
 
     def sweep(self, start: Member, ctx: Context) -> None:
         """Stop 2 of ``start``, then stop 1, at the points of their next grids, each wait
