@@ -992,6 +992,19 @@ def test_the_stop_sweep_dials_each_depots_first_feasible_plan_before_the_run_sta
     assert min(m.objective_min for m in ctx.population() if m.feasible and m.params[6] == 3.0) == 13.0
 
 
+def recorded_rounds(ctx: FakeContext) -> list[tuple[int, int]]:
+    """The batches ``ctx`` is asked to evaluate from now on, as (size, priority), in order."""
+    rounds: list[tuple[int, int]] = []
+    evaluate = ctx.evaluate
+
+    def batched(candidates: list[list[float]]) -> list[Member | None]:
+        rounds.append((len(candidates), ctx.priority))
+        return evaluate(candidates)
+
+    ctx.evaluate = batched  # type: ignore[method-assign]
+    return rounds
+
+
 def test_the_dial_asks_two_waits_a_round_at_priority_1_and_finds_the_least_feasible(
     space: ParamSpace,
 ) -> None:
@@ -1004,14 +1017,7 @@ def test_the_dial_asks_two_waits_a_round_at_priority_1_and_finds_the_least_feasi
     first = space.from_road(np.array([mid[0], mid[1], 30.0, 31.0, 3.0]))
     ctx = FakeContext(space, waits)
     ctx.members = {"f": member("f", first, 61.0, eval_index=20)}
-    rounds: list[tuple[int, int]] = []
-    evaluate = ctx.evaluate
-
-    def batched(candidates: list[list[float]]) -> list[Member | None]:
-        rounds.append((len(candidates), ctx.priority))
-        return evaluate(candidates)
-
-    ctx.evaluate = batched  # type: ignore[method-assign]
+    rounds = recorded_rounds(ctx)
     StopSweepImprover().step(ctx)
     best = ctx.population()[0]
     assert best.objective_min == 34.0 and list(space.to_road(best.params)[2:4]) == [5.0, 29.0]
@@ -1104,14 +1110,7 @@ def test_a_stalled_sweep_scouts_a_depot_without_a_feasible_plan_at_its_longest_w
     d1 = space.from_road(np.array([lo[0], lo[1], 10.0, 10.0, 1.0]))
     ctx = FakeContext(space, needle)
     ctx.members = {"d1": member("d1", d1, 100.0), **_stalled(space, ctx.capacity)}
-    rounds: list[tuple[int, int]] = []
-    evaluate = ctx.evaluate
-
-    def batched(candidates: list[list[float]]) -> list[Member | None]:
-        rounds.append((len(candidates), ctx.priority))
-        return evaluate(candidates)
-
-    ctx.evaluate = batched  # type: ignore[method-assign]
+    rounds = recorded_rounds(ctx)
     agent = sweeper()
     agent.dialled -= {3.0}
     agent.scouted -= {2.0, 3.0}
