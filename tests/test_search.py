@@ -1153,6 +1153,13 @@ def test_a_stalled_sweep_scouts_a_depot_without_a_feasible_plan_at_its_longest_w
     assert not any(x[6] == 2.0 for x in ctx.asked)  # a depot is scouted once
 
 
+def test_a_scouts_grid_has_the_sections_ends_and_is_bounded_on_a_long_section() -> None:
+    short, long = StopSweepImprover.scout_positions(1.4, 7.6), StopSweepImprover.scout_positions(0.0, 20.0)
+    assert short[0] == 1.4 and short[-1] == 7.6 and len(short) == 12 and np.diff(short).max() <= 0.6
+    assert long[0] == 0.0 and long[-1] == 20.0 and len(long) == 16  # coarser, not 35 points
+    assert len(StopSweepImprover.scout_positions(3.0, 3.0)) == 1  # a stop held in place
+
+
 def test_successive_stop_sweeps_ask_new_positions_spread_over_the_section() -> None:
     """Each sweep's grid is shifted from the ones before: eight sweeps leave no gap as wide as
     a third of one grid's cell (with one fixed grid every sweep asked the same points)."""

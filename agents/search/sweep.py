@@ -77,6 +77,7 @@ W = {0: 2, 1: 3}  # road coordinates: stop i's own wait
 ROAD_DEPOT = 4  # road coordinates: the depot
 DIAL_TOGETHER = 2  # waits a round of a dial, side by side (two workers' worth)
 SCOUT_KM = 0.6  # a scout's grid: its points at most this far apart along either stop
+SCOUT_MAX = 16  # and at most this many along one (a long section gets a coarser grid)
 
 
 class _Stopped(Exception):
@@ -204,8 +205,10 @@ class StopSweepImprover:
     @staticmethod
     def scout_positions(lo: float, hi: float) -> np.ndarray:
         """A scout's points over a section [lo, hi]: its ends and points between, at most
-        SCOUT_KM apart."""
-        return np.linspace(lo, hi, math.ceil((hi - lo) / SCOUT_KM) + 1)
+        SCOUT_KM apart, at most SCOUT_MAX of them (on scenario 1, 12 and 9: the whole grid 108
+        plans at most, fewer where the energy rules points out; a scenario of 20 km sections
+        would otherwise scout 1156)."""
+        return np.linspace(lo, hi, min(SCOUT_MAX, math.ceil((hi - lo) / SCOUT_KM) + 1))
 
     @staticmethod
     def longest_waits(r: np.ndarray, ctx: Context) -> np.ndarray | None:
