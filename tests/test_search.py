@@ -680,6 +680,40 @@ def test_compass_walks_a_plateau_to_its_edge_by_the_waits(space: ParamSpace) -> 
     assert best.objective_min == pytest.approx(22.9)
 
 
+def test_compass_gives_way_to_a_much_better_run_best_of_another_depot_it_has_not_polished(
+    space: ParamSpace,
+) -> None:
+    """Scenario 1's needle: the scout finds a depot-3 plan 60 min better than the depot-1
+    plateau the compass walks; the walk gives way to it, while a better depot-3 plan the compass
+    has polished already, or one less than OVERTAKEN_MIN better, does not end it."""
+    from agents.search.compass import OVERTAKEN_MIN, CompassImprover
+
+    lo, hi = space.road_bounds()
+
+    def flat(x: list[float]) -> tuple[float, bool]:  # a plateau: every step ties
+        return (97.0 if x[6] == 1.0 else 37.0), True
+
+    mid = (lo + hi) / 2
+    d1 = member("d1", space.from_road(np.array([*mid[:4], 1.0])), 97.0)
+    needle = member("needle", space.from_road(np.array([lo[0], lo[1], 50.0, 2.0, 3.0])), 37.0)
+    close = member(
+        "close", space.from_road(np.array([lo[0], lo[1], 50.0, 2.0, 2.0])), 97.0 - OVERTAKEN_MIN / 2
+    )
+    for found, polished, gives_way in ((needle, False, True), (needle, True, False), (close, False, False)):
+        ctx = FakeContext(space, flat)
+        ctx.members = {"d1": d1}
+        agent = CompassImprover()
+        agent.step(ctx)
+        assert agent.polish.start.key == "d1"
+        ctx.members[found.key] = found
+        if polished:
+            agent.polished.add(found)
+        asked = len(ctx.asked)
+        agent.step(ctx)
+        assert (agent.polish.start.key == found.key) is gives_way, (found.key, polished)
+        assert all(x[6] == found.params[6] for x in ctx.asked[asked:]) is gives_way
+
+
 def test_compass_polishes_another_depot_before_a_slightly_better_plan_of_the_last(space: ParamSpace) -> None:
     """After a polish of d2 ends, a new d2 best less than OVERTAKEN_MIN better (the NM walking
     d2's corner down) waits behind d3's best; one a minute better does not."""

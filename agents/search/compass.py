@@ -449,24 +449,45 @@ class CompassImprover:
                 if up.open == 0 and not up.found:  # the stop's edge, though no wait's
                     self.edges.append((up.reached, True))
 
+    def gives_way(self, pop: list[Member]) -> bool:
+        """Whether the polish under way gives way: to a plan of its depot OVERTAKEN_MIN better
+        (``Polish.overtaken``), or to a run's best of another depot that much better that the
+        compass has not polished. Why the second: on scenario 1 the sweep's scout finds depot
+        3's needle (37.06 min) while the compass walks a depot-1 plateau at 97.14 (ties keep a
+        walk going, up to MAX_POLISH_EVALS); in an asynchronous run (seed 7) that walk held the
+        compass from evaluation 130 to past 311, nothing else climbed the needle (to 35.6, a
+        step of stop 2 and stop 1 together at a time), and the run converged at 37.06."""
+        p = self.polish
+        if p is None:
+            return False
+        if p.overtaken(pop):
+            return True
+        best = next((m for m in pop if m.feasible), None)
+        return (
+            best is not None
+            and best.params[DEPOT] != p.x[-1]
+            and penalised(best) < p.value - OVERTAKEN_MIN
+            and best not in self.polished
+        )
+
     def step(self, ctx: Context) -> None:
         pop = ctx.population()
         if self.probes:
-            if self.polish is not None and self.polish.overtaken(pop):  # its plateau is behind
+            if self.gives_way(pop):  # its plateau is behind
                 self.probes = []
             else:
                 self.step_probes(ctx)
             if not self.probes and self.edges:  # the edges go before the rest of the polish
                 self.resume, self.polish = self.polish, None
             return
-        if self.polish is not None and self.polish.stalled() and not self.polish.overtaken(pop):
+        if self.polish is not None and self.polish.stalled() and not self.gives_way(pop):
             if not self.polish.probed:
                 self.polish.probed = self.probe_edges(pop, ctx)
                 if self.probes:
                     return
             if self.polish.may_walk():
                 self.polish.walk()
-        if self.polish is None or self.polish.done() or self.polish.overtaken(pop):
+        if self.polish is None or self.polish.done() or self.gives_way(pop):
             self.polish = self.begin(pop, ctx)
             if self.polish is None:
                 ctx.wait_for_change(2.0)
