@@ -181,14 +181,13 @@ class StopSweepImprover:
         energy (w2 given up first), a row of stop 2's points a batch, until a row has a feasible
         plan (the dial then brings its waits down). Why: a longer wait is a longer landing window
         for the UAV, so a depot is feasible at its longest waits if anywhere; and on scenario 1
-        depot 3 is feasible only in a needle there (35.66 min, better than any plan of the other
-        depots, 91.2): w1 = 50, the bound (48 drops a target), stop 1 at 2.75-3.25 km, stop 2
-        within 0.35 km of its section's start (``bench/results/landscape_scenario1_needle_*.md``),
-        every plan around it a target short, so no repair or sweep has a slope to follow to it.
-        The needle is a triangle, 0.8 km of stop 1 wide at stop 2's section start and 0.2 km
-        at 11.57 km: the grid has the sections' ends and points at most SCOUT_KM apart (a grid
-        of cell centres 0.6 km apart missed it in a trial run, dev seed 102). Both were chosen
-        knowing the needle."""
+        depot 3 is feasible only in a needle there (35.57-37.03 min, better than any plan of the
+        other depots, 91.2): w1 = 50, the bound (48 drops a target), in a triangle of stops, stop 1
+        at 2.55-3.35 km at stop 2's section start (11.27 km), narrowing to 0.2 km at 11.6 km
+        (``bench/results/landscape_scenario1_needle_fine.md``), every plan around it a target
+        short, so no repair or sweep has a slope to follow to it. The grid has the sections' ends
+        and points at most SCOUT_KM apart (a grid of cell centres 0.6 km apart missed it in a
+        trial run, dev seed 102): both were chosen knowing the needle."""
         self.scouted.add(depot)
         lo, hi = ctx.space.road_bounds()
         for s1 in self.scout_positions(lo[0], hi[0]):
