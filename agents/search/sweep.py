@@ -74,7 +74,6 @@ MAX_PASSES = 6  # of one sweep: stop 2, stop 1, then on while a pass moves the b
 SHIFT = (5**0.5 - 1) / 2  # each pass's grid moves by this fraction of its spacing (golden ratio)
 STALL_MIN = 1.0  # progress smaller than this (the comparison's tolerance) is a stalled run
 W = {0: 2, 1: 3}  # road coordinates: stop i's own wait
-ROAD_DEPOT = 4  # road coordinates: the depot
 DIAL_TOGETHER = 2  # waits a round of a dial, side by side (two workers' worth)
 SCOUT_KM = 0.6  # a scout's grid: its points at most this far apart along either stop
 SCOUT_MAX = 16  # and at most this many along one (a long section gets a coarser grid)
@@ -171,9 +170,8 @@ class StopSweepImprover:
 
     def to_scout(self, pop: list[Member], ctx: Context) -> float | None:
         """A depot with no feasible member in the pool, not scouted yet (None if none)."""
-        lo, hi = ctx.space.road_bounds()
         feasible = {m.params[DEPOT] for m in pop if m.feasible}
-        depots = np.arange(lo[ROAD_DEPOT], hi[ROAD_DEPOT] + 0.5)
+        depots = range(int(ctx.space.low[DEPOT]), int(ctx.space.high[DEPOT]) + 1)
         return next((float(d) for d in depots if d not in feasible and d not in self.scouted), None)
 
     def scout(self, depot: float, ctx: Context) -> None:
