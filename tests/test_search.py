@@ -12,7 +12,7 @@ from agents.search import AGENTS, ParamSpace, to_remove
 from agents.search.constructor import Constructor
 from agents.search.ga import GAImprover
 from agents.search.nelder_mead import NelderMeadImprover
-from agents.search.sweep import POSITIONS, StopSweepImprover
+from agents.search.sweep import DIAL_TOGETHER, POSITIONS, StopSweepImprover
 from inner_solver import canonical_plan
 from population_store.protocol import Member
 from population_store.ranking import sort_members
@@ -1064,6 +1064,42 @@ def test_the_dial_asks_two_waits_a_round_at_priority_1_and_finds_the_least_feasi
         agent.least_wait(r, gene, one, sweeping=False, together=1)
     assert min(m.objective_min for m in one.population() if m.feasible) == 34.0
     assert len(rounds) < len(one.asked)
+
+
+def test_a_dial_gives_way_to_a_much_better_plan_of_a_depot_not_dialled_yet(space: ParamSpace) -> None:
+    """Scenario 3's warm-up (comparison seed 3): depot 2's dial starts from 12.47 and depot 3's
+    plan at 1.03 arrives during its first round. The dial stops there, depot 3's plan is dialled
+    next, and depot 2's after it, from its best then."""
+    lo, hi = space.road_bounds()
+    mid = (lo + hi) / 2
+    waits = least_waits(space, w1=5, w2=8)
+    d2 = space.from_road(np.array([mid[0], mid[1], 30.0, 30.0, 2.0]))
+    d3 = space.from_road(np.array([mid[0], mid[1], 20.0, 20.0, 3.0]))
+    ctx = FakeContext(space, waits)
+    ctx.members = {"d2": member("d2", d2, 60.0, eval_index=20)}
+    calls: list[float] = []  # the depots of the plans asked, in order
+    evaluate = ctx.evaluate
+
+    def arrives_in_the_first_round(candidates: list[list[float]]) -> list[Member | None]:
+        out = evaluate(candidates)
+        calls.extend(c[6] for c in candidates)
+        if "d3" not in ctx.members:
+            ctx.members["d3"] = member("d3", d3, 40.0, eval_index=21)
+        return out
+
+    ctx.evaluate = arrives_in_the_first_round
+    agent = StopSweepImprover()
+    agent.step(ctx)
+    assert calls == [2.0] * DIAL_TOGETHER  # one round of depot 2's, then it gave way
+    assert agent.dialled == set()
+    agent.step(ctx)
+    assert calls[DIAL_TOGETHER] == 3.0 and set(calls[DIAL_TOGETHER:]) == {3.0}
+    assert agent.dialled == {3.0}
+    best3 = min(m.objective_min for m in ctx.population() if m.feasible and m.params[6] == 3.0)
+    assert best3 == 13.0
+    agent.step(ctx)  # depot 2 again, from its best: not ahead of depot 3's by a minute
+    assert agent.dialled == {2.0, 3.0}
+    assert min(m.objective_min for m in ctx.population() if m.feasible and m.params[6] == 2.0) == 13.0
 
 
 def _stalled(space: ParamSpace, capacity: int) -> dict[str, Member]:

@@ -62,6 +62,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -81,6 +82,10 @@ SCOUT_MAX = 16  # and at most this many along one (a long section gets a coarser
 
 class _Stopped(Exception):
     """An evaluation came back None: rejected, or the run stopped."""
+
+
+class _GivesWay(Exception):
+    """A dial gives way to a much better plan of a depot not dialled yet (``dial``)."""
 
 
 class StopSweepImprover:
@@ -132,13 +137,36 @@ class StopSweepImprover:
     def dial(self, m: Member, ctx: Context) -> None:
         """``m``'s waits brought down where its stops are: w2 (the mission's last wait) to its
         least feasible whole minute, then w1 at that (about fourteen evaluations in eight
-        rounds). The plans it evaluates stay sweepable: a dial is not a sweep."""
-        self.dialled.add(m.params[DEPOT])
+        rounds). The plans it evaluates stay sweepable: a dial is not a sweep.
+
+        Between rounds it gives way to a plan of a depot not dialled yet more than STALL_MIN
+        better than its depot's best (that depot is dialled first; this one again after it,
+        from its best then). Why: a dial starts from the pool as the sweep last read it, and
+        the warm-up's last plans arrive while it runs; on scenario 3 (comparison seed 3, an
+        asynchronous run) depot 2's dial from 12.47 min took evaluations 15-39 at priority 1
+        while depot 3's plan at 1.03, evaluated 13th, waited, and its dial found 0.03 at
+        evaluation 56 (its w2 from 45 to 44)."""
+        depot = m.params[DEPOT]
+        self.dialled.add(depot)
         r = ctx.space.to_road(m.params)
-        for gene in (W[1], W[0]):
-            least = self.least_wait(r, gene, ctx, sweeping=False, together=DIAL_TOGETHER)
-            if least is not None:
-                r[gene] = ctx.space.to_road(least.params)[gene]
+
+        def gives_way() -> bool:
+            pop = ctx.population()
+            here = min(
+                (x.objective_min for x in pop if x.feasible and x.params[DEPOT] == depot), default=math.inf
+            )
+            other = self.to_dial(pop)
+            return other is not None and other.objective_min < here - STALL_MIN
+
+        try:
+            for gene in (W[1], W[0]):
+                least = self.least_wait(
+                    r, gene, ctx, sweeping=False, together=DIAL_TOGETHER, gives_way=gives_way
+                )
+                if least is not None:
+                    r[gene] = ctx.space.to_road(least.params)[gene]
+        except _GivesWay:
+            self.dialled.discard(depot)
 
     def step(self, ctx: Context) -> None:
         pop = ctx.population()
@@ -250,12 +278,19 @@ class StopSweepImprover:
         return least_objective(found)
 
     def least_wait(
-        self, r: np.ndarray, gene: int, ctx: Context, sweeping: bool = True, together: int = 1
+        self,
+        r: np.ndarray,
+        gene: int,
+        ctx: Context,
+        sweeping: bool = True,
+        together: int = 1,
+        gives_way: Callable[[], bool] | None = None,
     ) -> Member | None:
         """Evaluate down to the feasible plan with the least whole-minute wait ``gene`` at road
         point ``r``: the best feasible plan evaluated on the way (None if none). ``together``
         waits a round, evaluated as one batch (the interval cut into ``together + 1`` parts;
-        1 is a bisection). A sweep's plans are not swept again."""
+        1 is a bisection). A sweep's plans are not swept again. ``gives_way``, asked after each
+        round, ends it (``_GivesWay``) when true."""
         lo, hi = ctx.space.road_bounds()
         w_lo, w_hi = round(lo[gene]), round(hi[gene])
 
@@ -276,6 +311,8 @@ class StopSweepImprover:
                 if m is not None and m.feasible:
                     found.append(m)
                 out.append(m is not None and m.feasible)
+            if gives_way is not None and gives_way():
+                raise _GivesWay
             return out
 
         w0 = min(max(round(r[gene]), w_lo), w_hi)
