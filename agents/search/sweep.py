@@ -48,7 +48,8 @@ plateau in both). The full comparison with it (``bench/results/compare.md``): sc
 evaluations to its target 26 against 32 (CMA-ES 26), scenario 2's bar 1 1.01 against 1.07, and
 one scenario 2 seed converged on the plateau (22.82), which the run before had not. In lockstep,
 where a dial runs whole in its turn, two waits a round only cost evaluations (scenario 2's
-target after a median 226 against 179).
+target after a median 226 against 179). Between rounds a dial gives way to a plan of a depot not
+dialled yet more than a minute better than its own depot's best (``dial``).
 
 A stalled run with a depot that has no feasible plan scouts that depot first (``scout``): both
 stops on a grid, the waits at their longest within the UGV's energy, until a row of the grid has
