@@ -1067,9 +1067,9 @@ def test_the_dial_asks_two_waits_a_round_at_priority_1_and_finds_the_least_feasi
 
 
 def test_a_dial_gives_way_to_a_much_better_plan_of_a_depot_not_dialled_yet(space: ParamSpace) -> None:
-    """Scenario 3's warm-up (comparison seed 3): depot 2's dial starts from 12.47 and depot 3's
-    plan at 1.03 arrives during its first round. The dial stops there, depot 3's plan is dialled
-    next, and depot 2's after it, from its best then."""
+    """Scenario 3's warm-up (comparison seed 3: depot 2's dial from 12.47, depot 3's 1.03
+    arriving during its first round), here 60 and 40: the dial stops after that round, depot 3's
+    plan is dialled next, and depot 2's after it, from its best then."""
     lo, hi = space.road_bounds()
     mid = (lo + hi) / 2
     waits = least_waits(space, w1=5, w2=8)
