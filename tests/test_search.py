@@ -988,6 +988,41 @@ def test_the_stop_sweep_sweeps_the_other_stop_from_what_a_pass_found(space: Para
     assert agent.grids == {1: 2, 0: 1}  # stop 2, stop 1 from there, stop 2 again: nothing better
 
 
+def test_the_stop_sweep_moves_stop_2_from_its_members_twin_with_the_least_w1(space: ParamSpace) -> None:
+    """Scenario 2's waits at fixed stops (``landscape_scenario2_plateau_waits.md``): feasible once
+    w1 + w2 reaches a threshold; along it a short w1 is the better regime, a long one is flat in
+    w1. Here: on the plateau (stop 2 in the last 60% of its section) the threshold is 20, 23.7 +
+    the excess with w1 <= 18, 24.8 + (w2 - 2) with w1 >= 22; in the basin (the first 40%) it is
+    18, 0.1 + the excess with w1 <= 14, else 31.9 + the excess over 24. From the plateau's plan
+    at w1 = 39, w2 = 2, a stop-2 pass that dials w2 at w1 = 39 finds 31.9 in the basin and no
+    stop-1 pass helps (stop 1 does not matter here); from the member's twin (w1 at its least,
+    w2 at its least feasible there: 2 and 18) the first stop-2 pass lands in the basin."""
+    lo, hi = space.road_bounds()
+
+    def waits(x: list[float]) -> tuple[float, bool]:
+        r = space.to_road(x)
+        w1, w2 = float(r[2]), float(r[3])
+        if (r[1] - lo[1]) / (hi[1] - lo[1]) < 0.4:
+            if w1 <= 14:
+                return 0.1 + (w1 + w2 - 18), w1 + w2 >= 18
+            return 31.9 + (w1 + w2 - 24), w1 + w2 >= 24
+        if w1 >= 22:
+            return 24.8 + (w2 - 2), True
+        return 23.7 + (w1 + w2 - 20), w1 + w2 >= 20
+
+    start = space.from_road(np.array([(lo[0] + hi[0]) / 2, lo[1] + 0.9 * (hi[1] - lo[1]), 39.0, 2.0, 3.0]))
+    ctx = FakeContext(space, waits)
+    ctx.members = {"s": member("s", start, waits(start)[0]), **_stalled(space, ctx.capacity)}
+    agent = sweeper()
+    agent.step(ctx)
+    best = ctx.population()[0]
+    assert best.objective_min == pytest.approx(0.1)
+    assert space.to_road(best.params)[2:4].tolist() == [2.0, 16.0]
+    first = next(i for i, x in enumerate(ctx.asked) if waits(x)[1] and waits(x)[0] < 1)
+    moved_stop_1 = [i for i, x in enumerate(ctx.asked) if space.to_road(x)[0] != space.to_road(start)[0]]
+    assert not moved_stop_1 or first < moved_stop_1[0]  # the first pass, stop 2's, found it
+
+
 def least_waits(space: ParamSpace, w1: int, w2: int) -> Callable[[list[float]], tuple[float, bool]]:
     """An objective of the waits alone: w1 + w2, feasible from the least waits ``w1``, ``w2``."""
 
@@ -1154,9 +1189,10 @@ def test_the_stop_sweep_dials_up_to_the_longest_wait_within_the_ugvs_energy(
     ctx.members = {"s": member("s", start, 2.0), **_stalled(space, ctx.capacity)}
     sweeper().step(ctx)
     assert all(space.over_energy_mj(x) == 0.0 for x in ctx.asked)
-    # Every stop-2 position where w2 = 10 is within the energy gets its least feasible wait.
+    # Every stop-2 position where w2 = 10 is within the energy gets its least feasible wait (the
+    # passes' plans, at the member's w1: its twin, at w1 = 2, scores 10 against 2 and is left).
     expected = {round(s2, 6) for s2 in positions if within(s2, 10)}
-    found = {round(float(space.to_road(x)[1]), 6) for x in ctx.asked if x[5] == 10}
+    found = {round(float(space.to_road(x)[1]), 6) for x in ctx.asked if x[5] == 10 and x[4] == 50}
     assert expected and found == expected
 
 

@@ -24,6 +24,18 @@ with each sweep from its member only, the second move waited for the run to stal
 652, 283, 220 and never; scenarios 1 and 3 unchanged to a few evaluations). The local
 searches then polish whatever the sweep found that beats their starting points.
 
+A sweep moves the stops from its member's twin (``twin``: the same stops, w1 at its least, w2
+at its least feasible there), where that is no more than STALL_MIN worse than the member. On
+scenario 2, at fixed stops, a plan is feasible once w1 + w2 reaches a threshold, and along it a
+short w1 is the better regime; a long w1 leaves the objective flat, so the local searches leave
+the plateau's w1 anywhere from 6 to 50. A stop-2 pass dials w2 at its base's w1, so from the
+plateau it stayed in the worse regime at every position, and the basin came only after a stop-1
+pass had brought w1 down (to 17) and a second stop-2 pass. Asynchronous runs, dev seeds
+100-104, the code before and this side by side the same day: scenario 2's evaluations to the
+best-found target 281/264/273/336/never against 393/330/298/402/never (one seed on the plateau
+in both, 22.96 and 23.57), scenario 3's 78/54/32/44/24 against 79/53/32/44/25, scenario 1's
+219/180/231/241/276 against 187/205/232/241/271.
+
 Before any of that, from the warm-up on, each depot's first feasible plan (as the sweep sees the
 pool) is dialled where its stops are: w2, then w1, brought down to its least feasible minute
 (``dial``, about fourteen evaluations, once a depot). From 12 random scenario 3 plans that alone
@@ -250,11 +262,13 @@ class StopSweepImprover:
         return r if ctx.space.road_within_energy(r) else None
 
     def sweep(self, start: Member, ctx: Context) -> None:
-        """Stop 2 of ``start``, then stop 1, at the points of their next grids, each wait
-        dialled; a pass that finds a plan more than STALL_MIN better than its base moves the
-        base there, and the passes go on, one stop then the other, while they move it (at most
-        MAX_PASSES)."""
+        """Stop 2 of ``start`` (or of its ``twin``, where that is no more than STALL_MIN
+        worse), then stop 1, at the points of their next grids, each wait dialled; a pass that
+        finds a plan more than STALL_MIN better than its base moves the base there, and the
+        passes go on, one stop then the other, while they move it (at most MAX_PASSES)."""
         base, best = ctx.space.to_road(start.params), start.objective_min
+        if (twin := self.twin(base, ctx)) is not None and twin.objective_min < best + STALL_MIN:
+            base, best = ctx.space.to_road(twin.params), min(best, twin.objective_min)
         for n in range(MAX_PASSES):
             stop = (1, 0)[n % 2]
             found = self.sweep_stop(base, stop, ctx)
@@ -262,6 +276,21 @@ class StopSweepImprover:
                 base, best = ctx.space.to_road(found.params), found.objective_min
             elif n >= 1:
                 return
+
+    def twin(self, r: np.ndarray, ctx: Context) -> Member | None:
+        """Road point ``r``'s stops with w1 at its least and w2 dialled to its least feasible
+        there (None if none). Why: on scenario 2, at fixed stops, a plan is feasible once the
+        two waits add up to a threshold, and along that line the plans with a short w1 are the
+        better regime: at the plateau's stops 23.72 min with w1 at most 18, against 24.76 for
+        any w1 from 22 to 50 (the objective flat in w1 there, so the local searches leave it
+        long: the plateau's plans have w1 6-50); at the basin's, 0.13-0.49 with w1 at most 14,
+        against 31.9 (``bench/results/landscape_scenario2_plateau_waits.md``,
+        ``landscape_scenario2_w1w2.md``). A stop-2 pass dials w2 at its base's w1: from the
+        plateau's w1 = 39 it finds 31.6 where stop 2 is in the basin (8.75 km), from its twin
+        (w1 = 2, w2 = 18) 0.39."""
+        t = r.copy()
+        t[W[0]] = ctx.space.road_bounds()[0][W[0]]
+        return self.least_wait(t, W[1], ctx)
 
     def sweep_stop(self, base: np.ndarray, stop: int, ctx: Context) -> Member | None:
         """``stop`` of road point ``base`` at the points of its next grid, its wait dialled
