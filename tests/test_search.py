@@ -929,6 +929,24 @@ def test_a_stops_edge_is_kept_when_its_waits_probes_find_none_and_the_polish_res
     assert served[-1] is interrupted and all(p is not interrupted for p in served[:-1])
 
 
+def swept_once(
+    space: ParamSpace,
+    objective: Callable[[list[float]], tuple[float, bool]],
+    w1: float,
+    w2: float,
+    depot: float,
+) -> tuple[StopSweepImprover, FakeContext, list[float]]:
+    """A stalled run's one member, stop 1 mid-section and stop 2 at 90% of its own (scenario 2's
+    plateau is near stop 2's section end), after one step of a sweep: (agent, ctx, member)."""
+    lo, hi = space.road_bounds()
+    start = space.from_road(np.array([(lo[0] + hi[0]) / 2, lo[1] + 0.9 * (hi[1] - lo[1]), w1, w2, depot]))
+    ctx = FakeContext(space, objective)
+    ctx.members = {"s": member("s", start, objective(start)[0]), **_stalled(space, ctx.capacity)}
+    agent = sweeper()
+    agent.step(ctx)
+    return agent, ctx, start
+
+
 def test_the_stop_sweep_reaches_a_basin_behind_infeasible_plans_at_its_least_feasible_wait(
     space: ParamSpace,
 ) -> None:
@@ -945,11 +963,7 @@ def test_the_stop_sweep_reaches_a_basin_behind_infeasible_plans_at_its_least_fea
             return 0.4 + (r[3] - 8), bool(r[3] >= 8)
         return 22.0 + (r[3] - 2), bool(r[3] >= 2)
 
-    start = space.from_road(np.array([(lo[0] + hi[0]) / 2, lo[1] + 0.9 * (hi[1] - lo[1]), 10.0, 2.0, 2.0]))
-    ctx = FakeContext(space, two_basins)
-    ctx.members = {"s": member("s", start, two_basins(start)[0]), **_stalled(space, ctx.capacity)}
-    agent = sweeper()
-    agent.step(ctx)
+    agent, ctx, _ = swept_once(space, two_basins, w1=10.0, w2=2.0, depot=2.0)
     best = ctx.population()[0]
     assert best.objective_min == pytest.approx(0.4) and space.to_road(best.params)[3] == 8
     assert all(x[6] == 2.0 and in_bounds(space, x) for x in ctx.asked)
@@ -1010,11 +1024,7 @@ def test_the_stop_sweep_moves_stop_2_from_its_members_twin_with_the_least_w1(spa
             return 24.8 + (w2 - 2), True
         return 23.7 + (w1 + w2 - 20), w1 + w2 >= 20
 
-    start = space.from_road(np.array([(lo[0] + hi[0]) / 2, lo[1] + 0.9 * (hi[1] - lo[1]), 39.0, 2.0, 3.0]))
-    ctx = FakeContext(space, waits)
-    ctx.members = {"s": member("s", start, waits(start)[0]), **_stalled(space, ctx.capacity)}
-    agent = sweeper()
-    agent.step(ctx)
+    _, ctx, start = swept_once(space, waits, w1=39.0, w2=2.0, depot=3.0)
     best = ctx.population()[0]
     assert best.objective_min == pytest.approx(0.1)
     assert space.to_road(best.params)[2:4].tolist() == [2.0, 16.0]
