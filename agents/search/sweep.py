@@ -34,7 +34,9 @@ pass had brought w1 down (to 17) and a second stop-2 pass. Asynchronous runs, de
 100-104, the code before and this side by side the same day: scenario 2's evaluations to the
 best-found target 281/264/273/336/never against 393/330/298/402/never (one seed on the plateau
 in both, 22.96 and 23.57), scenario 3's 78/54/32/44/24 against 79/53/32/44/25, scenario 1's
-219/180/231/241/276 against 187/205/232/241/271.
+219/180/231/241/276 against 187/205/232/241/271. The full comparison with it
+(``bench/results/compare.md``) did not confirm it on scenario 2's seeds 0-4: evaluations to its
+target 323/275/568/601/307 against 335/329/380/404/326 in the run before.
 
 Before any of that, from the warm-up on, each depot's first feasible plan (as the sweep sees the
 pool) is dialled where its stops are: w2, then w1, brought down to its least feasible minute
