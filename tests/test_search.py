@@ -1008,9 +1008,10 @@ def test_the_stop_sweep_moves_stop_2_from_its_members_twin_with_the_least_w1(spa
     w1. Here: on the plateau (stop 2 in the last 60% of its section) the threshold is 20, 23.7 +
     the excess with w1 <= 18, 24.8 + (w2 - 2) with w1 >= 22; in the basin (the first 40%) it is
     18, 0.1 + the excess with w1 <= 14, else 31.9 + the excess over 24. From the plateau's plan
-    at w1 = 39, w2 = 2, a stop-2 pass that dials w2 at w1 = 39 finds 31.9 in the basin and no
-    stop-1 pass helps (stop 1 does not matter here); from the member's twin (w1 at its least,
-    w2 at its least feasible there: 2 and 18) the first stop-2 pass lands in the basin."""
+    at w1 = 39, w2 = 2, a stop-2 pass that dials w2 at w1 = 39 finds only the worse regime in
+    the basin (48.9), and a stop-1 pass brings w1 down to 18 only (23.7, still above the basin's
+    14; on the code before, the sweep's best); from the member's twin (w1 at its least, w2 at
+    its least feasible there: 2 and 18) the first stop-2 pass lands in the basin."""
     lo, hi = space.road_bounds()
 
     def waits(x: list[float]) -> tuple[float, bool]:
