@@ -714,6 +714,37 @@ def test_compass_gives_way_to_a_much_better_run_best_of_another_depot_it_has_not
         assert all(x[6] == found.params[6] for x in ctx.asked[asked:]) is gives_way
 
 
+@pytest.mark.parametrize("polished", [False, True])
+def test_an_interrupted_polish_resumes_only_where_it_would_not_give_way(
+    space: ParamSpace, polished: bool
+) -> None:
+    """A polish interrupted by its plateau's edges resumes after them, unless a run's best of
+    another depot, much better and not polished, has come meanwhile: then that is polished
+    first, as a polish under way would give way to it (resumed, the old polish spent a chunk of
+    evaluations before the next step noticed)."""
+    from agents.search.compass import CompassImprover
+
+    lo, hi = space.road_bounds()
+
+    def flat(x: list[float]) -> tuple[float, bool]:
+        return (97.0 if x[6] == 1.0 else 37.0), True
+
+    mid = (lo + hi) / 2
+    ctx = FakeContext(space, flat)
+    ctx.members = {"d1": member("d1", space.from_road(np.array([*mid[:4], 1.0])), 97.0)}
+    agent = CompassImprover()
+    agent.step(ctx)
+    interrupted = agent.resume = agent.polish
+    agent.polish = None
+    needle = member("needle", space.from_road(np.array([lo[0], lo[1], 50.0, 2.0, 3.0])), 37.0)
+    ctx.members["needle"] = needle
+    if polished:
+        agent.polished.add(needle)
+    begun = agent.begin(ctx.population(), ctx)
+    assert (begun is interrupted) is polished
+    assert begun.start.key == ("d1" if polished else "needle")
+
+
 def test_compass_polishes_another_depot_before_a_slightly_better_plan_of_the_last(space: ParamSpace) -> None:
     """After a polish of d2 ends, a new d2 best less than OVERTAKEN_MIN better (the NM walking
     d2's corner down) waits behind d3's best; one a minute better does not."""

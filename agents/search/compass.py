@@ -344,7 +344,7 @@ class CompassImprover:
                 return edge
         if self.resume is not None:  # then the rest of the polish that probed them
             r, self.resume = self.resume, None
-            if not r.done() and not r.overtaken(pop):
+            if not r.done() and not self.gives_way(pop, r):
                 return r
         starts = self.starts(pop)
         if self.polish is not None:
@@ -449,15 +449,17 @@ class CompassImprover:
                 if up.open == 0 and not up.found:  # the stop's edge, though no wait's
                     self.edges.append((up.reached, True))
 
-    def gives_way(self, pop: list[Member]) -> bool:
-        """Whether the polish under way gives way: to a plan of its depot OVERTAKEN_MIN better
-        (``Polish.overtaken``), or to a run's best of another depot that much better that the
-        compass has not polished. Why the second: on scenario 1 the sweep's scout finds depot
-        3's needle (37.06 min) while the compass walks a depot-1 plateau at 97.14 (ties keep a
-        walk going, up to MAX_POLISH_EVALS); in an asynchronous run (seed 7) that walk held the
-        compass from evaluation 130 to past 311, nothing else climbed the needle (to 35.6, a
-        step of stop 2 and stop 1 together at a time), and the run converged at 37.06."""
-        p = self.polish
+    def gives_way(self, pop: list[Member], polish: Polish | None = None) -> bool:
+        """Whether the polish under way (or ``polish``, one to resume) gives way: to a plan of
+        its depot OVERTAKEN_MIN better (``Polish.overtaken``), or to a run's best of another
+        depot that much better that the compass has not polished. Why the second: on scenario
+        1 the sweep's scout finds depot 3's needle (37.06 min) while the compass walks a depot-1
+        plateau at 97.14 (ties keep a walk going, up to MAX_POLISH_EVALS); in an asynchronous
+        run (seed 7) that walk held the compass from evaluation 130 to past 311, nothing else
+        climbed the needle (to 35.6, a step of stop 2 and stop 1 together at a time), and the
+        run converged at 37.06. A polish to resume is asked the same (``begin``): asked only
+        the first, it spent a chunk of evaluations before the next step gave way."""
+        p = polish if polish is not None else self.polish
         if p is None:
             return False
         if p.overtaken(pop):
