@@ -680,6 +680,23 @@ def test_compass_walks_a_plateau_to_its_edge_by_the_waits(space: ParamSpace) -> 
     assert best.objective_min == pytest.approx(22.9)
 
 
+def plateau_and_needle(
+    space: ParamSpace,
+) -> tuple[Callable[[list[float]], tuple[float, bool]], Member, Member]:
+    """Scenario 1's shape for the compass: a flat objective (every step ties; 97 min on depot 1,
+    37 elsewhere), a depot-1 plan mid-section and depot 3's needle at the sections' start, w1 =
+    50: (objective, d1, needle)."""
+    lo, hi = space.road_bounds()
+
+    def flat(x: list[float]) -> tuple[float, bool]:
+        return (97.0 if x[6] == 1.0 else 37.0), True
+
+    mid = (lo + hi) / 2
+    d1 = member("d1", space.from_road(np.array([*mid[:4], 1.0])), 97.0)
+    needle = member("needle", space.from_road(np.array([lo[0], lo[1], 50.0, 2.0, 3.0])), 37.0)
+    return flat, d1, needle
+
+
 def test_compass_gives_way_to_a_much_better_run_best_of_another_depot_it_has_not_polished(
     space: ParamSpace,
 ) -> None:
@@ -688,14 +705,8 @@ def test_compass_gives_way_to_a_much_better_run_best_of_another_depot_it_has_not
     has polished already, or one less than OVERTAKEN_MIN better, does not end it."""
     from agents.search.compass import OVERTAKEN_MIN, CompassImprover
 
-    lo, hi = space.road_bounds()
-
-    def flat(x: list[float]) -> tuple[float, bool]:  # a plateau: every step ties
-        return (97.0 if x[6] == 1.0 else 37.0), True
-
-    mid = (lo + hi) / 2
-    d1 = member("d1", space.from_road(np.array([*mid[:4], 1.0])), 97.0)
-    needle = member("needle", space.from_road(np.array([lo[0], lo[1], 50.0, 2.0, 3.0])), 37.0)
+    lo = space.road_bounds()[0]
+    flat, d1, needle = plateau_and_needle(space)
     close = member(
         "close", space.from_road(np.array([lo[0], lo[1], 50.0, 2.0, 2.0])), 97.0 - OVERTAKEN_MIN / 2
     )
@@ -724,19 +735,13 @@ def test_an_interrupted_polish_resumes_only_where_it_would_not_give_way(
     evaluations before the next step noticed)."""
     from agents.search.compass import CompassImprover
 
-    lo, hi = space.road_bounds()
-
-    def flat(x: list[float]) -> tuple[float, bool]:
-        return (97.0 if x[6] == 1.0 else 37.0), True
-
-    mid = (lo + hi) / 2
+    flat, d1, needle = plateau_and_needle(space)
     ctx = FakeContext(space, flat)
-    ctx.members = {"d1": member("d1", space.from_road(np.array([*mid[:4], 1.0])), 97.0)}
+    ctx.members = {"d1": d1}
     agent = CompassImprover()
     agent.step(ctx)
     interrupted = agent.resume = agent.polish
     agent.polish = None
-    needle = member("needle", space.from_road(np.array([lo[0], lo[1], 50.0, 2.0, 3.0])), 37.0)
     ctx.members["needle"] = needle
     if polished:
         agent.polished.add(needle)
