@@ -1,8 +1,10 @@
 """``ateams launch``: start a team file's processes, supervise them, stop them all together.
 
-A process that exits with 0 is done (the run stopped); one that crashes or is killed is
-started again after a back-off that doubles up to a cap (and resets once it has run for a
-minute), unless the team's store has finished: the run is over. The launcher leaves when every
+A process that exits with 0 is done (the run stopped); one that exits with 2 has bad input
+(``agents.cli.errors``: it would fail the same way again) and is left, its reason in its log;
+one that crashes, is killed or finds no router or store (75) is started again after a back-off
+that doubles up to a cap (and resets once it has run for a minute), unless the team's store
+has finished: the run is over. The launcher leaves when every
 process is done, or on Ctrl-C / SIGTERM.
 """
 
@@ -16,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
+from agents.cli.errors import USAGE_ERROR
 from agents.run import AGENT_KINDS, die_with_parent
 from agents.teamfile import TeamFile
 
@@ -147,6 +150,10 @@ class Launcher:
                     if code == 0:
                         s.done = True
                         self._say(f"{s.name} finished")
+                        continue
+                    if code == USAGE_ERROR:
+                        s.done = True
+                        self._say(f"{s.name} exited with {code} (bad input: see its log); not restarted")
                         continue
                     if not sup.restart:
                         s.done = True

@@ -258,3 +258,22 @@ def test_a_store_database_it_cannot_use_is_one_line_and_left_as_it_was(tmp_path:
     with sqlite3.connect(foreign) as db:
         assert [n for (n,) in db.execute("SELECT name FROM sqlite_master")] == ["accounts"]
     assert garbage.read_text() == "not a database\n"
+
+
+def test_a_process_that_finds_no_router_exits_75_and_bad_input_exits_2() -> None:
+    """Two failures a supervisor must tell apart (``ateams launch``, the systemd units): no
+    router to reach (a hub not up yet) is worth another try, exit 75; a bad option fails the
+    same way every time, exit 2. Each is one line."""
+    import os
+
+    from tests.helpers import free_port
+
+    nowhere = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
+    env = {**os.environ, "ATEAMS_CONNECT_S": "0.5"}
+    cmd = [*ATEAMS, "worker", "--run", "x", "--connect", nowhere]
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=60)
+    assert r.returncode == 75, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith("ateams: error: ") and "cannot reach a zenoh router" in line
+    bad = subprocess.run([*cmd, "--evaluator", "nope"], capture_output=True, text=True, env=env, timeout=60)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and "nope" in bad.stderr

@@ -240,8 +240,9 @@ def _stop_reason(db: sqlite3.Connection) -> str:
 def test_the_launcher_does_not_restart_a_process_once_the_store_has_finished() -> None:
     """The store exits 0 when the run has stopped; a process that failed before that and waits
     out its back-off, or fails after it, is not started again against no store: the launcher
-    ends at once. The processes are stand-ins (a sleep that exits 0, an exit 2); the launcher
-    is the real one."""
+    ends at once; one that exits 2 (bad input) is not started again at all, one that found no
+    router or store (75) is. The processes are stand-ins (a sleep that exits 0, exits 75, 3
+    and 2); the launcher is the real one."""
     script = """
 import sys, time
 from agents.launch import Launcher, Supervised
@@ -255,8 +256,9 @@ team = TeamFile.model_validate({"run": {"id": "x"}, "supervise": {"backoff_s": 3
 launcher = StandIns(team)
 launcher.specs = [
     Supervised("store", ["import time; time.sleep(1.5)"]),
-    Supervised("worker0", ["raise SystemExit(2)"]),
+    Supervised("worker0", ["raise SystemExit(75)"]),
     Supervised("worker1", ["import time; time.sleep(3); raise SystemExit(3)"]),
+    Supervised("worker2", ["raise SystemExit(2)"]),
 ]
 t0 = time.monotonic()
 code = launcher.run(poll_s=0.05)
@@ -266,7 +268,9 @@ sys.exit(code)
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     out = r.stdout
     assert r.returncode == 0, out + r.stderr
-    assert "worker0 exited with 2; restarting in 30 s" in out  # before the store finished
+    assert "worker0 exited with 75; restarting in 30 s" in out  # before the store finished
+    assert "worker2 exited with 2 (bad input: see its log); not restarted" in out
+    assert out.count("started worker2") == 1 and "worker2 not restarted: the run" not in out
     assert "store finished" in out and "worker0 not restarted: the run has stopped" in out
     assert "worker1 exited with 3 after the run stopped; not restarted" in out
     assert out.count("started worker0") == 1 and float(out.split("took ")[1].split()[0]) < 20, out

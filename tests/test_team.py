@@ -421,7 +421,7 @@ def test_a_silent_store_is_retried_with_warnings_then_said_in_one_line(
 
             with caplog.at_level(logging.WARNING, logger="ateams.bus"), pytest.raises(typer.Exit) as info:
                 join()
-        assert info.value.exit_code == 2
+        assert info.value.exit_code == 75  # no store on the run: a later try may find one
         (line,) = capsys.readouterr().err.strip().splitlines()
         assert line.startswith("ateams: error: ateams/nobody/config: ") and "gave up after 1.5 s" in line
         assert any("no answer for" in r.getMessage() for r in caplog.records)

@@ -1,4 +1,9 @@
-"""Turn the model's validation errors into one line on stderr and exit code 2."""
+"""Turn errors into one line on stderr and an exit code that says whether to try again.
+
+Exit code 2 is bad input (a usage error: the same command fails the same way); 75 (sysexits'
+EX_TEMPFAIL) is a bus that did not answer: no router to reach, no store on the run, which a
+later try can find (a hub machine not up yet). ``ateams launch`` and the systemd units restart
+the second and not the first."""
 
 from __future__ import annotations
 
@@ -16,11 +21,20 @@ from scenarios.loader import ScenarioError, describe_validation_error
 P = ParamSpec("P")
 R = TypeVar("R")
 USAGE_ERROR = 2
+UNAVAILABLE = 75
 
 
-def fail(message: str) -> typer.Exit:
+def fail(message: str, code: int = USAGE_ERROR) -> typer.Exit:
     print(f"ateams: error: {message}", file=sys.stderr)
-    return typer.Exit(USAGE_ERROR)
+    return typer.Exit(code)
+
+
+def connection_code(exc: ConnectionError) -> int:
+    """UNAVAILABLE, but USAGE_ERROR for a bad endpoint or zenoh config (a BusConfigError, a
+    ConnectionError too; raised only once the bus module is loaded, which this one does not
+    import: it would load zenoh for every command)."""
+    bus = sys.modules.get("population_store.bus")
+    return USAGE_ERROR if bus is not None and isinstance(exc, bus.BusConfigError) else UNAVAILABLE
 
 
 def one_line_errors(fn: Callable[P, R]) -> Callable[P, R]:
@@ -37,9 +51,9 @@ def one_line_errors(fn: Callable[P, R]) -> Callable[P, R]:
         except BrokenPipeError:  # a ConnectionError too: the reader left (``| head``), not an error
             raise
         except ConnectionError as exc:  # no router to reach, or the one started has exited
-            raise fail(str(exc)) from None
-        except TimeoutError as exc:  # no store answered (a mistyped run id, a store gone for good)
-            raise fail(str(exc)) from None
+            raise fail(str(exc), connection_code(exc)) from None
+        except TimeoutError as exc:  # no store answered (a store not up yet, or a mistyped run id)
+            raise fail(str(exc), UNAVAILABLE) from None
         except OSError as exc:  # a file that cannot be read or written (an --out, --json, --plot)
             if exc.filename is None:
                 raise

@@ -14,7 +14,7 @@ import typer
 from pydantic import ValidationError
 from rich.console import Console
 
-from agents.cli.errors import fail, one_line_errors
+from agents.cli.errors import UNAVAILABLE, connection_code, fail, one_line_errors
 from agents.cli.tables import evaluation_table, print_table, route_table, scenarios_table
 from inner_solver import Evaluation, parse_params
 from population_store.bus import BusOptions
@@ -514,8 +514,12 @@ def watch_cmd(
     try:
         with open_session(_bus(connect, listen, config)) as session:
             code = watch(session, run, once)
-    except (ConnectionError, TimeoutError, ProtocolError) as exc:
+    except ProtocolError as exc:
         raise fail(f"cannot watch run {run}: {exc}") from None
+    except ConnectionError as exc:
+        raise fail(f"cannot watch run {run}: {exc}", connection_code(exc)) from None
+    except TimeoutError as exc:
+        raise fail(f"cannot watch run {run}: {exc}", UNAVAILABLE) from None
     raise typer.Exit(code)
 
 
