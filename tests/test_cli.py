@@ -93,15 +93,9 @@ def test_bad_run_settings_are_refused_before_anything_starts(args: list[str], ne
     assert line.startswith("ateams: error: ") and needle in line
 
 
-@pytest.mark.parametrize(
-    "args",
-    [
-        ["evaluate", "--params", PLAN, "--budget", "5", "--json", "/nonexistent/dir/x.json"],
-        ["evaluate", "--params", PLAN, "--budget", "5", "--plot", "/nonexistent/dir/x.png"],
-        ["run", "--max-evals", "5", "--out", "/proc/nope"],
-    ],
-)
-def test_an_output_that_cannot_be_written_is_one_line(args: list[str]) -> None:
+def test_an_output_that_cannot_be_written_is_one_line() -> None:
+    """(evaluate's --json and --plot: ``test_evaluates_output_files_are_checked_before_the_solve``.)"""
+    args = ["run", "--max-evals", "5", "--out", "/proc/nope"]
     r = run(*args)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert r.stderr.strip().splitlines() == [f"ateams: error: {args[-1]}: No such file or directory"]
@@ -277,3 +271,22 @@ def test_a_process_that_finds_no_router_exits_75_and_bad_input_exits_2() -> None
     assert line.startswith("ateams: error: ") and "cannot reach a zenoh router" in line
     bad = subprocess.run([*cmd, "--evaluator", "nope"], capture_output=True, text=True, env=env, timeout=60)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and "nope" in bad.stderr
+
+
+def test_evaluates_output_files_are_checked_before_the_solve(tmp_path: Path) -> None:
+    """A --plot of a type matplotlib cannot write came as a traceback after the solve, and a
+    --json into a missing folder failed after the table: each is now one line before anything
+    is solved (no table on stdout); a --plot without a type is a PNG, named as written."""
+    cases = {
+        ("--plot", str(tmp_path / "x.txt")): "a picture is .png, .svg, .pdf, not .txt",
+        ("--json", str(tmp_path / "no" / "x.json")): f"no folder {tmp_path / 'no'}",
+        ("--plot", str(tmp_path)): "is a folder, not a file",
+    }
+    for args, needle in cases.items():
+        r = run("evaluate", "--params", PLAN, "--budget", "5", *args)
+        assert r.returncode == 2 and r.stdout == "", r.stdout + r.stderr
+        (line,) = r.stderr.strip().splitlines()
+        assert line.startswith(f"ateams: error: {args[0]} ") and needle in line
+    r = run("evaluate", "--params", PLAN, "--budget", "5", "--plot", str(tmp_path / "map"))
+    assert r.returncode == 0 and f"wrote {tmp_path / 'map.png'}" in r.stderr
+    assert (tmp_path / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -10,6 +10,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable
 from functools import wraps
+from pathlib import Path
 from typing import ParamSpec, TypeVar
 
 import typer
@@ -27,6 +28,26 @@ UNAVAILABLE = 75
 def fail(message: str, code: int = USAGE_ERROR) -> typer.Exit:
     print(f"ateams: error: {message}", file=sys.stderr)
     return typer.Exit(code)
+
+
+PICTURES = (".png", ".svg", ".pdf")  # what a --plot may be (matplotlib writes each)
+
+
+def output_file(path: Path | None, option: str, picture: bool = False) -> Path | None:
+    """An output file checked before the work that fills it (a solve, a run): its folder exists
+    and it is not one; a picture without a file type becomes a .png, one of another type than
+    PICTURES is refused (matplotlib's error came as a traceback after the solve)."""
+    if path is None:
+        return None
+    if path.is_dir():
+        raise fail(f"{option} {path}: is a folder, not a file")
+    if picture and not path.suffix:
+        path = path.with_suffix(".png")
+    if picture and path.suffix.lower() not in PICTURES:
+        raise fail(f"{option} {path}: a picture is {', '.join(PICTURES)}, not {path.suffix}")
+    if not path.parent.is_dir():
+        raise fail(f"{option} {path}: no folder {path.parent}")
+    return path
 
 
 def connection_code(exc: ConnectionError) -> int:

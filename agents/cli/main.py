@@ -14,7 +14,7 @@ import typer
 from pydantic import ValidationError
 from rich.console import Console
 
-from agents.cli.errors import UNAVAILABLE, connection_code, fail, one_line_errors
+from agents.cli.errors import UNAVAILABLE, connection_code, fail, one_line_errors, output_file
 from agents.cli.tables import evaluation_table, print_table, route_table, scenarios_table
 from inner_solver import Evaluation, parse_params
 from population_store.bus import BusOptions
@@ -79,7 +79,9 @@ def evaluate_cmd(
     copies: Annotated[int | None, typer.Option(help="recharge copies per depot and stop")] = None,
     json_out: Annotated[Path | None, typer.Option("--json", help="write the evaluation here")] = None,
     route: Annotated[bool, typer.Option(help="also print the UAV route node by node")] = False,
-    plot: Annotated[Path | None, typer.Option(help="draw the plan (map, both routes) to this PNG")] = None,
+    plot: Annotated[
+        Path | None, typer.Option(help="draw the plan (map, both routes) to this PNG (or .svg, .pdf)")
+    ] = None,
 ) -> None:
     """Evaluate one UGV plan: the UAV route and the paper's Table III metrics.
 
@@ -87,6 +89,8 @@ def evaluate_cmd(
     """
     from inner_solver import evaluate
 
+    json_out = output_file(json_out, "--json")
+    plot = output_file(plot, "--plot", picture=True)
     sc = load_scenario(scenario)
     settings = solver_settings(sc.solver, time_limit, budget, objective, copies)
     ev = evaluate(sc, parse_params(params), settings)
