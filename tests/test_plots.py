@@ -80,6 +80,30 @@ def test_convergence_points_per_agent() -> None:
     plt.close(fig)
 
 
+def test_the_convergence_line_runs_to_the_runs_end_from_zero_and_an_empty_one_says_so() -> None:
+    """The line stopped at the last improvement, so a run's stall did not show, and the time
+    axis began at the first one; a run without a feasible plan drew empty axes and a legend
+    warning."""
+    import warnings
+
+    history = [
+        {"t_s": 6.0, "evaluations": 3, "objective_min": 50.0, "agent": "ga-1"},
+        {"t_s": 9.0, "evaluations": 21, "objective_min": 30.0, "agent": "ga-1"},
+    ]
+    fig = convergence_figure(history, {"ga-1": {"kind": "ga"}}, end=(14.0, 40))
+    for ax, last in zip(fig.axes, (14.0, 40), strict=True):
+        (line,) = [x for x in ax.lines if x.get_gid() == "best-line"]
+        assert list(line.get_xdata())[-1] == last and list(line.get_ydata())[-1] == 30.0
+        assert ax.get_xlim()[0] == 0
+    plt.close(fig)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fig = convergence_figure([], {}, end=(14.0, 40))
+    assert all(any(t.get_text() == "no feasible plan found" for t in ax.texts) for ax in fig.axes)
+    assert all(ax.get_legend() is None for ax in fig.axes)
+    plt.close(fig)
+
+
 def test_report_and_plot_commands(tmp_path: Path, plan) -> None:
     s, ev = plan
     result = {

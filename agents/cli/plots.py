@@ -212,14 +212,19 @@ def phases_figure(scenario: Scenario, ev: Evaluation) -> Figure:
     return fig
 
 
-def convergence_figure(history: list[dict], agents: dict[str, dict]) -> Figure:
-    """Best objective against wall time and against evaluations, coloured by the agent."""
+def convergence_figure(
+    history: list[dict], agents: dict[str, dict], end: tuple[float, int] | None = None
+) -> Figure:
+    """Best objective against wall time and against evaluations, coloured by the agent. The
+    best line runs on to ``end`` (the run's last evaluation: seconds, evaluations), so that a
+    run's stall shows, and the axes start at 0; a run without a feasible plan says so."""
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.5))
     kinds = [agents.get(h["agent"], {}).get("kind", h["agent"].split("-")[0]) for h in history]
-    for ax, xkey, label in ((a1, "t_s", "wall time (s)"), (a2, "evaluations", "evaluations")):
+    for ax, xkey, label, i in ((a1, "t_s", "wall time (s)", 0), (a2, "evaluations", "evaluations", 1)):
         xs = [h[xkey] for h in history]
         ys = [h["objective_min"] for h in history]
-        ax.step(xs, ys, where="post", color="0.5", lw=1, gid="best-line")
+        last = [end[i]] if end is not None and xs and end[i] > xs[-1] else []
+        ax.step(xs + last, ys + ys[-1:] * len(last), where="post", color="0.5", lw=1, gid="best-line")
         for kind in sorted(set(kinds)):
             pts = [(x, y) for x, y, k in zip(xs, ys, kinds, strict=True) if k == kind]
             ax.scatter(
@@ -230,10 +235,14 @@ def convergence_figure(history: list[dict], agents: dict[str, dict]) -> Figure:
                 zorder=3,
                 gid=f"improvements:{kind}",
             )
+        if not history:
+            ax.text(0.5, 0.5, "no feasible plan found", ha="center", va="center", transform=ax.transAxes)
+        ax.set_xlim(left=0)
         ax.set_xlabel(label)
         ax.set_ylabel("best objective (min)")
         ax.grid(alpha=0.3)
-    a1.legend(title="improved by")
+    if history:
+        a1.legend(title="improved by")
     fig.suptitle("Convergence: every improvement of the best plan")
     fig.tight_layout()
     return fig

@@ -61,7 +61,8 @@ def write_report(result_path: Path, out: Path) -> list[Path]:
         save(route_figure(scenario, ev), out / "route.png"),
         save(phases_figure(scenario, ev), out / "phases.png"),
         save(
-            convergence_figure(result.get("history", []), result.get("agents", {})), out / "convergence.png"
+            convergence_figure(result.get("history", []), result.get("agents", {}), _end(result)),
+            out / "convergence.png",
         ),
     ]
     agents = result.get("agents", {})
@@ -94,3 +95,10 @@ def write_report(result_path: Path, out: Path) -> list[Path]:
     report = out / "report.md"
     report.write_text("\n".join(lines))
     return [report, *files]
+
+
+def _end(result: dict) -> tuple[float, int] | None:
+    """The run's last evaluation (seconds, evaluations), where the result says."""
+    t = result.get("last_evaluation_s", result.get("wall_time_s"))
+    n = result.get("evaluations")
+    return (float(t), int(n)) if isinstance(t, int | float) and isinstance(n, int) else None
