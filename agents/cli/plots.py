@@ -74,10 +74,12 @@ def draw_map(
             t.x_km,
             t.y_km,
             "o",
-            ms=5 if who != "dropped" else 8,
+            ms=6 if who != "dropped" else 8,
             color=colour,
-            zorder=4,
+            zorder=5,  # above the UAV's ride on the UGV's band, edged white: blue on blue hid them
             mfc=colour if who != "dropped" else "none",
+            mec="white" if who != "dropped" else colour,
+            mew=0.8 if who != "dropped" else 1.0,
             gid=f"target:{who}:{t.id}",
         )
     for i, s in enumerate(ev.ugv.stops, 1):
@@ -165,8 +167,12 @@ def _legend(ax: Axes) -> None:
         plt.Line2D([], [], color="0.75", lw=2.5, label="road"),
         plt.Line2D([], [], marker="*", ms=12, color="black", ls="none", label="Depot 1"),
         plt.Line2D([], [], marker="s", ms=8, color="0.3", ls="none", label="Depots 2, 3"),
-        plt.Line2D([], [], marker="o", color=UGV_COLOUR, ls="none", label="target covered by the UGV"),
-        plt.Line2D([], [], marker="o", color=UAV_COLOUR, ls="none", label="target covered by the UAV"),
+        plt.Line2D(
+            [], [], marker="o", color=UGV_COLOUR, mec="white", ls="none", label="target covered by the UGV"
+        ),
+        plt.Line2D(
+            [], [], marker="o", color=UAV_COLOUR, mec="white", ls="none", label="target covered by the UAV"
+        ),
         plt.Line2D([], [], marker="o", mfc="none", color=DROPPED_COLOUR, ls="none", label="dropped target"),
         plt.Line2D([], [], marker="D", mfc="none", mec=UGV_COLOUR, ls="none", label="UGV stop"),
         plt.Line2D([], [], color=UGV_COLOUR, lw=7, alpha=0.35, label="UGV route"),
