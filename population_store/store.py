@@ -308,9 +308,9 @@ class MemoryStore:
             c = self.config
             best = self.best()
             if c.max_evals is not None and self.evaluated >= c.max_evals:
-                self.stop(f"max_evals: {self.evaluated} evaluations")
+                self.stop("max_evals reached")
             elif c.max_minutes is not None and self.elapsed(now) >= c.max_minutes * 60:
-                self.stop(f"max_minutes: {c.max_minutes:g} min")
+                self.stop(f"max_minutes reached ({c.max_minutes:g} min)")
             elif (
                 best is not None
                 and best.feasible

@@ -219,7 +219,7 @@ def test_no_job_is_leased_past_the_evaluation_budget(make) -> None:
     again = s.lease("w3", now=20.0)  # j3's lease ran out: its share is free
     assert again is not None and again.key == j3.key
     s.complete(again.job_id, again.key, _ev(again.key, 3.0), now=21.0)
-    assert s.check_stop(now=21.0) == "max_evals: 3 evaluations" and s.evaluated == 3
+    assert s.check_stop(now=21.0) == "max_evals reached" and s.evaluated == 3
 
 
 def test_sqlite_resumes_the_run(tmp_path: Path) -> None:
@@ -256,7 +256,7 @@ def test_a_resumed_runs_clock_goes_on_from_its_recorded_time_not_its_creation(tm
     r = SqliteStore.create_or_open(db, None, now=4640.0)
     assert r.elapsed(4640.0) == pytest.approx(40.0)
     assert r.check_stop(4650.0) is None  # 50 s of search: under the minute
-    assert r.check_stop(4661.0) == "max_minutes: 1 min"
+    assert r.check_stop(4661.0) == "max_minutes reached (1 min)"
 
 
 def test_the_time_served_after_the_last_result_survives_a_resume(tmp_path: Path) -> None:

@@ -69,7 +69,11 @@ def solver_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subproce
 def test_run_finishes_with_a_feasible_sorted_result(solver_run) -> None:
     out, proc, run = solver_run
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert f"--run {run}" in proc.stdout and "stopped: max_evals" in proc.stdout
+    assert (
+        f"--run {run}" in proc.stdout
+        and "evaluations, " in proc.stdout
+        and ": max_evals reached" in proc.stdout
+    )
     result = json.loads((out / "result.json").read_text())
     assert result["stop_reason"].startswith("max_evals") and result["evaluations"] >= 24
     assert result["best"]["feasible"] and result["best"]["scenario"] == "scenario3"

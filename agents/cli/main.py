@@ -438,8 +438,8 @@ def _warn_unrepeatable(time_limit: float | None, max_minutes: float | None) -> N
 def _print_result(result: dict, out: Path) -> None:
     best = result["best"]
     print(
-        f"stopped: {result['stop_reason']} after {result['evaluations']} evaluations, "
-        f"{result['wall_time_s']:.0f} s"
+        f"stopped after {result['evaluations']} evaluations, {result['wall_time_s']:.0f} s: "
+        f"{result['stop_reason']}"
     )
     if best and best.get("failed"):
         print(f"no plan could be evaluated; the last reason: {best['reasons'][0]}")

@@ -69,8 +69,8 @@ def write_report(result_path: Path, out: Path) -> list[Path]:
     lines = [
         f"# Run {result.get('run', '?')} on {scenario.name}",
         "",
-        f"Stopped: {result.get('stop_reason')}, after {result.get('evaluations')} evaluations in "
-        f"{result.get('wall_time_s', 0):.0f} s.",
+        f"Stopped after {result.get('evaluations')} evaluations in {result.get('wall_time_s', 0):.0f} s: "
+        f"{result.get('stop_reason')}.",
         "",
         "## The best plan (the paper's Table III)",
         "",
