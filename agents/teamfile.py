@@ -114,12 +114,14 @@ class TeamFile(_Section):
 
         return check_evaluator(v)
 
-    @field_validator("workers")
+    @field_validator("workers", mode="before")
     @classmethod
-    def _workers(cls, v: int | str) -> int | str:
-        if isinstance(v, int) and not 0 <= v <= 256:
-            raise ValueError(f'workers must be 0-256 or "cores", got {v}')
-        return v
+    def _workers(cls, v: object) -> object:
+        """Checked before the union's own checks, whose error named its branch
+        (``workers.int``) and not the value."""
+        if v == "cores" or (isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 256):
+            return v
+        raise ValueError(f'expected a number of workers 0-256 or "cores", got {v!r}')
 
     @model_validator(mode="after")
     def _store_settings(self) -> TeamFile:

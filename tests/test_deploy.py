@@ -288,6 +288,14 @@ sys.exit(code)
         ),
         ('[bus]\nconnect = ["garbage"]\n[run]\nid = "x"\n', "field bus.connect: endpoint 'garbage'"),
         ('[router]\nlisten = ["127.0.0.1"]\n[run]\nid = "x"\n', "field router.listen: endpoint"),
+        (
+            'workers = "many"\n[run]\nid = "x"\n',
+            "field workers: expected a number of workers 0-256 or \"cores\", got 'many'",
+        ),
+        (
+            'workers = 300\n[run]\nid = "x"\n',
+            'field workers: expected a number of workers 0-256 or "cores", got 300',
+        ),
         ('[bus]\nconfig = "no.json5"\n[run]\nid = "x"\n', "zenoh config no.json5 does not exist"),
     ],
 )
