@@ -108,6 +108,12 @@ class SqliteStore(MemoryStore):
         return RunConfig.model_validate_json(rows[0][0]) if rows else None
 
     @staticmethod
+    def read_stop_reason(path: str | Path) -> str | None:
+        """Why a recorded run stopped (None while it has not)."""
+        rows = _rows(path, "SELECT v FROM meta WHERE k = 'state'")
+        return json.loads(rows[0][0]).get("stop_reason") if rows else None
+
+    @staticmethod
     def read_agent_kinds(path: str | Path) -> set[str]:
         """The kinds of agent a recorded run has had (``baseline`` for the GA baseline's run)."""
         return {k for (k,) in _rows(path, "SELECT kind FROM agents")}

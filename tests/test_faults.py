@@ -147,6 +147,20 @@ def test_ctrl_c_then_resume_continues_the_same_run(tmp_path: Path) -> None:
     assert result["wall_time_s"] > time.monotonic() - resumed_at > 0
     keys = [k for (k,) in sqlite3.connect(db).execute("SELECT key FROM archive")]
     assert len(keys) == len(set(keys)) == result["evaluations"]
+    # A run that has stopped has nothing to resume: said, its result shown, no team started
+    # (it started one that found the run over and rewrote result.json with a longer wall time).
+    before = (out / "result.json").read_bytes()
+    stamps = [f.stat().st_mtime_ns for f in sorted(out.iterdir())]
+    third = subprocess.run(
+        [*ATEAMS, "run", "--resume", "--evaluator", "sleep:0.2", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert third.returncode == 0 and f"run {first['run']} stopped already (max_evals" in third.stderr
+    assert "nothing to resume" in third.stderr and f"in {out / 'result.json'}" in third.stdout
+    assert (out / "result.json").read_bytes() == before
+    assert [f.stat().st_mtime_ns for f in sorted(out.iterdir())] == stamps, "a process of a team ran"
 
 
 def test_each_agent_killed_the_search_goes_on_and_a_restart_rejoins(tmp_path: Path) -> None:

@@ -377,6 +377,13 @@ def run_cmd(
                 f"--resume: {out / 'store.sqlite'} holds a GA baseline run (ateams baseline), "
                 "which does not resume; start an A-Team run in another --out"
             )
+        if (reason := SqliteStore.read_stop_reason(out / "store.sqlite")) and (out / "result.json").exists():
+            print(
+                f"run {recorded.run} stopped already ({reason}): nothing to resume; its result:",
+                file=sys.stderr,
+            )
+            _print_result(json.loads((out / "result.json").read_text()), out, wrote=False)
+            return
         ignored = [
             f"--{name.replace('_', '-')}"
             for name in _RUN_SETTINGS
@@ -435,7 +442,7 @@ def _warn_unrepeatable(time_limit: float | None, max_minutes: float | None) -> N
         )
 
 
-def _print_result(result: dict, out: Path) -> None:
+def _print_result(result: dict, out: Path, wrote: bool = True) -> None:
     best = result["best"]
     print(
         f"stopped after {result['evaluations']} evaluations, {result['wall_time_s']:.0f} s: "
@@ -447,7 +454,7 @@ def _print_result(result: dict, out: Path) -> None:
         print(f"best (stand-in evaluator): {best['key']}, objective {best['objective_min']:.2f}")
     elif best:
         print_table(evaluation_table(Evaluation.model_validate(best)))
-    print(f"wrote {out / 'result.json'}")
+    print(f"{'wrote' if wrote else 'in'} {out / 'result.json'}")
 
 
 @app.command("baseline")
