@@ -149,6 +149,11 @@ def test_report_and_plot_commands(tmp_path: Path, plan) -> None:
     assert r.returncode == 0 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     missing = subprocess.run([*ATEAMS, "report", str(tmp_path / "nope.json")], capture_output=True, text=True)
     assert missing.returncode == 2 and "does not exist" in missing.stderr
+    into_a_file = subprocess.run(
+        [*ATEAMS, "report", str(tmp_path / "result.json"), "--out", str(png)], capture_output=True, text=True
+    )
+    assert into_a_file.returncode == 2
+    assert into_a_file.stderr.strip() == f"ateams: error: --out {png}: is a file, not a folder"
 
 
 def test_a_ride_is_drawn_along_the_ugvs_way_through_the_stops_between(tmp_path: Path) -> None:

@@ -613,6 +613,8 @@ def report_cmd(
         result = found[0]
     if not result.exists():
         raise fail(f"{result} does not exist")
+    if out is not None and out.exists() and not out.is_dir():
+        raise fail(f"--out {out}: is a file, not a folder")
     files = []
     with result.open("rb") as f:
         is_db = f.read(16) == b"SQLite format 3\x00"
