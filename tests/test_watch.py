@@ -44,6 +44,17 @@ def test_watch_once_and_live(tmp_path: Path) -> None:
         for role in ("store", "worker", "constructor", "ga", "nm", "compass", "sweep", "destroyer"):
             assert role in out
         assert " watch       │     1 │" in out, out  # itself, once (its own token came twice)
+        # Into a file (not a terminal): progress lines, then the whole view once the run stops
+        # (rich's live view printed only its last frame there, 80 columns, every number cut).
+        logged = (tmp_path / "watch.log").open("w")
+        to_file = subprocess.Popen(
+            [*ATEAMS, "watch", "--connect", endpoint, "--run", run], stdout=logged, stderr=subprocess.STDOUT
+        )
+        wait_for(
+            lambda: " evaluations " in (tmp_path / "watch.log").read_text(),
+            30,
+            "the watch's first line in its file",
+        )
         watch_cmd = " ".join([*ATEAMS, "watch", "--connect", endpoint, "--run", run])
         subprocess.run(
             [
@@ -90,7 +101,42 @@ def test_watch_once_and_live(tmp_path: Path) -> None:
         assert team.wait(120) == 0
         wait_for(lambda: "WATCH-EXIT=0" in screen(), 30, "watch to exit 0 when the run ends")
         assert "stopped: the test ends the run" in screen()
+        assert to_file.wait(30) == 0, (tmp_path / "watch.log").read_text()
+        text = (tmp_path / "watch.log").read_text()
+        progress = [line for line in text.splitlines() if line.startswith(f"run {run}   ")]
+        assert progress and all(" evaluations " in line and " done, " in line for line in progress), text
+        assert "stopped: the test ends the run" in text and "improvements of the best" in text
+        rows = [line for line in text.splitlines() if line.startswith("│  1 │")]
+        assert rows and "…" not in rows[-1] and "age s" in text, text  # the full width, no cut numbers
     finally:
         subprocess.run(["tmux", "kill-session", "-t", session_name], capture_output=True)
+        if "to_file" in locals() and to_file.poll() is None:
+            to_file.kill()
         if team.poll() is None:
             team.kill()
+
+
+def test_a_new_best_in_an_update_marks_the_improvements_list_stale() -> None:
+    """The improvements list comes by query only, the population by updates too: a better plan
+    in an update made the view show a best its improvements list did not have (`watch --once`
+    showed 100.45 above a list ending at 101.26). Such an update marks the list for a re-query;
+    a worse plan or an infeasible better one does not."""
+    import threading
+    from types import SimpleNamespace
+
+    from agents.cli.watch import Watcher
+    from population_store.protocol import PopulationUpdate, encode
+    from tests.test_search import member
+
+    w = Watcher.__new__(Watcher)  # its state and callbacks, without a session
+    w.run, w.lock, w.members, w.seq, w.stale = "r", threading.Lock(), {}, 0, False
+    w.history = [{"t_s": 1.0, "evaluations": 5, "objective_min": 101.26, "agent": "ga-1"}]
+
+    def update(seq: int, *added: object) -> None:
+        data = encode(PopulationUpdate(run="r", seq=seq, added=list(added)))
+        w._on_update(SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: data), key_expr="k"))
+
+    update(1, member("worse", [1.0] * 7, 102.0), member("short", [2.0] * 7, 50.0, feasible=False))
+    assert w.seq == 1 and set(w.members) == {"worse", "short"} and not w.stale
+    update(2, member("better", [3.0] * 7, 100.45))
+    assert w.seq == 2 and w.stale

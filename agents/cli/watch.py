@@ -7,6 +7,7 @@ population updates, stats and liveliness as they come.
 from __future__ import annotations
 
 import contextlib
+import math
 import sys
 import threading
 import time
@@ -47,6 +48,7 @@ class Watcher:
         self.members: dict[str, Member] = {}
         self.history: list[dict] = []
         self.seq = -1
+        self.stale = False  # an update brought a better plan than the history's last: re-query
         self.stopped_reason: str | None = None
         self.rejected = 0  # garbled or foreign samples: counted and the last one shown
         self.last_rejection = ""
@@ -78,7 +80,7 @@ class Watcher:
         )
         with self.lock:
             self.members = {m.key: m for m in snap.members}
-            self.seq, self.history = snap.seq, snap.history
+            self.seq, self.history, self.stale = snap.seq, snap.history, False
             if snap.stopped:
                 self.stopped_reason = snap.stop_reason
 
@@ -113,6 +115,10 @@ class Watcher:
             for k in up.removed:
                 self.members.pop(k, None)
             self.seq = up.seq
+            # The history comes by query only: a new best in an update would show in the
+            # population above an improvements list that does not have it yet.
+            last = self.history[-1]["objective_min"] if self.history else float("inf")
+            self.stale |= any(m.feasible and m.objective_min < last for m in up.added)
 
     def online(self) -> dict[str, list[str]]:
         """Processes online, by role, from their liveliness tokens."""
@@ -124,17 +130,35 @@ class Watcher:
                     out[role].append(ident)
         return out
 
+    def progress(self, st: Stats | None, members: list[Member]) -> str:
+        """The head line after the run's id: time, evaluations, rate, population, best."""
+        if st is None:
+            return ""
+        best = f"{st.best.objective_min:.2f} min" if st.best and st.best.feasible else "none feasible yet"
+        return (
+            f"   {st.elapsed_s:.0f} s   evaluations {st.evaluations} done, {st.in_flight} in flight, "
+            f"{st.queued} queued, {st.evals_per_s:.1f}/s   population {len(members)} "
+            f"({sum(m.feasible for m in members)} feasible)   best {best}"
+        )
+
+    def wait_for_stats(self, timeout_s: float = 3.0) -> None:
+        """Until the first stats publication (every 0.25 s) has come, the run has stopped, or
+        ``timeout_s`` has passed: a view drawn once has its head line."""
+        end = time.monotonic() + timeout_s
+        while self.stats is None and time.monotonic() < end and not self.stopped_reason:
+            time.sleep(0.05)
+
+    def log_line(self) -> str:
+        """One line of progress, for a watch whose output is not a terminal (a log file)."""
+        with self.lock:
+            st, members = self.stats, list(self.members.values())
+        return f"run {self.run}{self.progress(st, members)}"
+
     def render(self, online: dict[str, list[str]], rows: int = 15) -> Group:
         with self.lock:
             st, members, history = self.stats, sort_members(list(self.members.values())), list(self.history)
         head = Text(f"run {self.run}", style="bold")
-        if st:
-            best = f"{st.best.objective_min:.2f} min" if st.best and st.best.feasible else "none feasible yet"
-            head.append(
-                f"   {st.elapsed_s:.0f} s   evaluations {st.evaluations} done, {st.in_flight} in flight, "
-                f"{st.queued} queued, {st.evals_per_s:.1f}/s   population {len(members)} "
-                f"({sum(m.feasible for m in members)} feasible)   best {best}"
-            )
+        head.append(self.progress(st, members))
         if self.stopped_reason:
             head.append(f"\nstopped: {self.stopped_reason}", style="bold red")
         if self.rejected:
@@ -188,21 +212,27 @@ class Watcher:
         return Group(head, agents, pop, imp)
 
 
+WIDTH = 140  # columns of a view that is not drawn on a terminal (--once, a log)
+LOG_EVERY_S = 5.0  # s: a progress line this often when the output is not a terminal
+
+
 def watch(session: zenoh.Session, run: str, once: bool, refresh_s: float = 1.0) -> int:
+    from rich.console import Console
+
     w = Watcher(session, run)
     if once:
-        end = time.monotonic() + 3.0
-        while w.stats is None and time.monotonic() < end and not w.stopped_reason:
-            time.sleep(0.05)  # one stats publication (every 0.25 s) or give up after 3 s
-        from rich.console import Console
-
-        Console(width=140).print(w.render(w.online()))
+        w.wait_for_stats()
+        with contextlib.suppress(TimeoutError):  # the history as of the stats, not 3 s before
+            w.snapshot(deadline_s=FINAL_SNAPSHOT_S)
+        Console(width=WIDTH).print(w.render(w.online()))
         return 0
+    if not sys.stdout.isatty():
+        return _log(w, refresh_s)
     with Live(w.render(w.online()), refresh_per_second=4, screen=False, vertical_overflow="visible") as live:
         last_snapshot = time.monotonic()
         while True:
             time.sleep(refresh_s)
-            if w.seq < 0 or time.monotonic() - last_snapshot > 5.0:
+            if w.seq < 0 or w.stale or time.monotonic() - last_snapshot > 5.0:
                 w.snapshot()
                 last_snapshot = time.monotonic()
             live.update(w.render(w.online()))
@@ -213,3 +243,27 @@ def watch(session: zenoh.Session, run: str, once: bool, refresh_s: float = 1.0) 
                     w.snapshot(deadline_s=FINAL_SNAPSHOT_S)
                 live.update(w.render(w.online()))
                 return 0
+
+
+def _log(w: Watcher, refresh_s: float) -> int:
+    """The watch into a file or a pipe: a live view redraws nothing there (rich printed only the
+    last frame, 80 columns wide, its numbers cut), so a progress line every LOG_EVERY_S and the
+    full view, WIDTH columns, once the run stops."""
+    from rich.console import Console
+
+    console = Console(width=WIDTH)
+    w.wait_for_stats()
+    last_line = -math.inf
+    while True:
+        if time.monotonic() - last_line >= LOG_EVERY_S:
+            console.print(w.log_line(), highlight=False, soft_wrap=True)
+            sys.stdout.flush()
+            last_line = time.monotonic()
+        if w.stopped_reason:
+            with contextlib.suppress(TimeoutError):
+                w.snapshot(deadline_s=FINAL_SNAPSHOT_S)
+            console.print(w.render(w.online()))
+            return 0
+        time.sleep(refresh_s)
+        if w.seq < 0 or w.stale:
+            w.snapshot()
