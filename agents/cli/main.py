@@ -25,7 +25,8 @@ from scenarios.loader import describe_validation_error
 from scenarios.model import SolverSettings
 
 app = typer.Typer(
-    help="Plan cooperative UAV-UGV routes with an A-Team of agents on the zenoh bus.",
+    help="Plan cooperative UAV-UGV routes with an A-Team of agents on the zenoh bus.\n\n"
+    "Example: ateams run --scenario scenario1 --workers 2 --seed 1 --out out",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -70,10 +71,14 @@ def evaluate_cmd(
     ],
     scenario: Annotated[str, typer.Option(help="a built-in name or a .toml/.json file")] = "scenario1",
     time_limit: Annotated[
-        float | None, typer.Option("--time-limit", help="wall-time mode: seconds of search")
+        float | None,
+        typer.Option("--time-limit", help="wall-time mode: seconds of search; not with --budget"),
     ] = None,
     budget: Annotated[
-        int | None, typer.Option(help="deterministic mode: solutions of guided local search")
+        int | None,
+        typer.Option(
+            help="deterministic mode (the default, the scenario's budget): solutions of guided local search"
+        ),
     ] = None,
     objective: Annotated[str | None, typer.Option(help="gap (default) or mission_time")] = None,
     copies: Annotated[int | None, typer.Option(help="recharge copies per depot and stop")] = None,
@@ -145,7 +150,10 @@ def scenarios_show(
 
 
 # -- the team's processes ------------------------------------------------------------------
-ConnectOpt = Annotated[list[str], typer.Option("--connect", help="zenoh endpoint(s) to connect to")]
+ConnectOpt = Annotated[
+    list[str],
+    typer.Option("--connect", help="zenoh endpoint(s) to connect to (default: tcp/127.0.0.1:7447)"),
+]
 ListenOpt = Annotated[list[str], typer.Option("--listen", help="zenoh endpoint(s) to listen on")]
 ConfigOpt = Annotated[Path | None, typer.Option("--config", help="a zenoh JSON5 config file")]
 
@@ -164,8 +172,15 @@ RunOpt = Annotated[str, typer.Option("--run", help="the run id to join", callbac
 # Options that several commands share, declared once.
 ScenarioOpt = Annotated[str, typer.Option(help="a built-in name or a .toml/.json file")]
 WorkersOpt = Annotated[int, typer.Option(min=1, help="evaluation workers (default: cores)")]
-TimeLimitOpt = Annotated[float | None, typer.Option("--time-limit", help="inner solver wall time (s)")]
-BudgetOpt = Annotated[int | None, typer.Option(help="inner solver deterministic budget")]
+TimeLimitOpt = Annotated[
+    float | None, typer.Option("--time-limit", help="inner solver wall time (s); not with --budget")
+]
+BudgetOpt = Annotated[
+    int | None,
+    typer.Option(
+        help="inner solver deterministic budget (the default mode, budget 30); not with --time-limit"
+    ),
+]
 MaxEvalsOpt = Annotated[int | None, typer.Option(min=1, help="stop after this many evaluations")]
 SeedOpt = Annotated[int, typer.Option(min=0, help="the search's random seed")]
 MaxMinutesOpt = Annotated[
@@ -341,7 +356,7 @@ def run_cmd(
     max_minutes: MaxMinutesOpt = None,
     time_limit: TimeLimitOpt = None,
     budget: BudgetOpt = None,
-    population_size: int = 30,
+    population_size: Annotated[int, typer.Option(help="the shared pool's size (the paper's 30)")] = 30,
     rounds: Annotated[int, typer.Option(help="rounds of n evaluations without improvement")] = 5,
     out: Annotated[Path, typer.Option(help="where result.json and store.sqlite go")] = Path("out"),
     listen: RouterOpt = None,
@@ -465,7 +480,7 @@ def baseline_cmd(
     seed: SeedOpt = 0,
     time_limit: TimeLimitOpt = None,
     budget: BudgetOpt = None,
-    population_size: int = 30,
+    population_size: Annotated[int, typer.Option(help="the GA's population (the paper's 30)")] = 30,
     generations: Annotated[int, typer.Option(help="generations (the paper: up to 11)")] = 11,
     max_minutes: MaxMinutesOpt = None,
     out: Annotated[Path, typer.Option(help="where result.json and store.sqlite go")] = Path("out-baseline"),
