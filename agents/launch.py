@@ -1,7 +1,8 @@
 """``ateams launch``: start a team file's processes, supervise them, stop them all together.
 
 A process that exits with 0 is done (the run stopped); one that exits with 2 has bad input
-(``agents.cli.errors``: it would fail the same way again) and is left, its reason in its log;
+(``agents.cli.errors``: it would fail the same way again) and is left, its reason in its log
+(a router or store so: everything stops, the launcher exits 2; any other: it exits 2 at the end);
 one that crashes, is killed or finds no router or store (75) is started again after a back-off
 that doubles up to a cap (and resets once it has run for a minute), unless the team's store
 has finished: the run is over. The launcher leaves when every
@@ -32,6 +33,7 @@ class Supervised:
     proc: subprocess.Popen | None = None
     restarts: int = 0
     done: bool = False
+    code: int | None = None  # the exit code that made it done
     next_start: float = 0.0
     backoff: float = 0.0
     started_at: float = field(default=0.0)
@@ -148,12 +150,15 @@ class Launcher:
                     if code is None:
                         continue
                     if code == 0:
-                        s.done = True
+                        s.done, s.code = True, code
                         self._say(f"{s.name} finished")
                         continue
                     if code == USAGE_ERROR:
-                        s.done = True
+                        s.done, s.code = True, code
                         self._say(f"{s.name} exited with {code} (bad input: see its log); not restarted")
+                        if s.name in ("router", "store"):  # the machine's team cannot work without it
+                            self._say(f"stopping every process: the {s.name} cannot run")
+                            return USAGE_ERROR
                         continue
                     if not sup.restart:
                         s.done = True
@@ -173,7 +178,7 @@ class Launcher:
                 others = [s for s in self.specs if s.name != "router"]
                 if others and all(s.done for s in others):
                     self._say("every process is done")
-                    return 0
+                    return USAGE_ERROR if any(s.code == USAGE_ERROR for s in self.specs) else 0
                 time.sleep(poll_s)
         except KeyboardInterrupt:
             self._say("stopping every process")
@@ -185,7 +190,7 @@ class Launcher:
         """Whether this team's store has finished (it exits with 0 once the run has stopped):
         a process that fails after that, a worker whose result came too late, is not started
         again only to find no store and fail again."""
-        return any(s.name == "store" and s.done for s in self.specs)
+        return any(s.name == "store" and s.done and s.code == 0 for s in self.specs)
 
     def stop(self, grace_s: float = 10.0) -> None:
         live = [s.proc for s in self.specs if s.proc is not None and s.proc.poll() is None]

@@ -267,13 +267,47 @@ sys.exit(code)
 """
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     out = r.stdout
-    assert r.returncode == 0, out + r.stderr
+    assert r.returncode == 2, out + r.stderr  # a process had bad input: said at the end too
     assert "worker0 exited with 75; restarting in 30 s" in out  # before the store finished
     assert "worker2 exited with 2 (bad input: see its log); not restarted" in out
     assert out.count("started worker2") == 1 and "worker2 not restarted: the run" not in out
     assert "store finished" in out and "worker0 not restarted: the run has stopped" in out
     assert "worker1 exited with 3 after the run stopped; not restarted" in out
     assert out.count("started worker0") == 1 and float(out.split("took ")[1].split()[0]) < 20, out
+
+
+def test_a_store_with_bad_input_stops_the_launcher_and_is_no_finished_run() -> None:
+    """A store that exits 2 (its database another run's, say) is not a run that has finished:
+    a worker that then finds no store (75) was counted as late for a run over, and the launcher
+    said every process was done and exited 0. It now stops everything and exits 2."""
+    script = """
+import sys, time
+from agents.launch import Launcher, Supervised
+from agents.teamfile import TeamFile
+
+class StandIns(Launcher):
+    def command(self, s):
+        return [sys.executable, "-c", s.args[0]]
+
+team = TeamFile.model_validate({"run": {"id": "x"}, "supervise": {"backoff_s": 30}})
+launcher = StandIns(team)
+launcher.specs = [
+    Supervised("store", ["import time; time.sleep(0.5); raise SystemExit(2)"]),
+    Supervised("worker0", ["raise SystemExit(75)"]),
+    Supervised("worker1", ["import time; time.sleep(60)"]),
+]
+t0 = time.monotonic()
+code = launcher.run(poll_s=0.05)
+print(f"took {time.monotonic() - t0:.1f} s")
+sys.exit(code)
+"""
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    out = r.stdout
+    assert r.returncode == 2, out + r.stderr
+    assert "worker0 exited with 75; restarting in 30 s" in out
+    assert "store exited with 2 (bad input: see its log); not restarted" in out
+    assert "stopping every process: the store cannot run" in out and "run has stopped" not in out
+    assert float(out.split("took ")[1].split()[0]) < 20, out  # worker1 stopped, not waited for
 
 
 @pytest.mark.parametrize(
