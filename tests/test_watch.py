@@ -138,5 +138,40 @@ def test_a_new_best_in_an_update_marks_the_improvements_list_stale() -> None:
 
     update(1, member("worse", [1.0] * 7, 102.0), member("short", [2.0] * 7, 50.0, feasible=False))
     assert w.seq == 1 and set(w.members) == {"worse", "short"} and not w.stale
-    update(2, member("better", [3.0] * 7, 100.45))
-    assert w.seq == 2 and w.stale
+    update(2, member("tie", [4.0] * 7, 101.255))  # within the store's IMPROVEMENT_MIN: not recorded
+    assert w.seq == 2 and not w.stale
+    update(3, member("better", [3.0] * 7, 100.45))
+    assert w.seq == 3 and w.stale
+
+
+class _StoreGone:
+    """A watcher whose store has gone for good: every query times out."""
+
+    def __init__(self, stale: bool) -> None:
+        self.stopped_reason, self.seq, self.stale, self.lines, self.queried = None, 0, stale, 0, 0
+
+    def wait_for_stats(self) -> None:
+        pass
+
+    def log_line(self) -> str:
+        self.lines += 1
+        assert self.lines < 50, "the log repeated its last line: no query noticed the store gone"
+        return "run r   1 s   evaluations 5 done"
+
+    def snapshot(self, deadline_s: float = 30.0) -> None:
+        self.queried += 1
+        raise TimeoutError("ateams/r/population: nobody answers (is the store running?)")
+
+
+@pytest.mark.parametrize("stale", [False, True])
+def test_a_watch_into_a_file_ends_when_its_store_has_gone(monkeypatch, stale: bool) -> None:
+    """Into a file the watch queried only after a gap or a new best, so with its store killed
+    it wrote the same line for ever; it now queries every LOG_EVERY_S, as the live view does,
+    and a new best (``stale``) makes it query at once."""
+    from agents.cli import watch
+
+    monkeypatch.setattr(watch, "LOG_EVERY_S", 1e9 if stale else 0.0)
+    w = _StoreGone(stale)
+    with pytest.raises(TimeoutError, match="nobody answers"):
+        watch._log(w, refresh_s=0.0)
+    assert w.queried == 1 and w.lines == 1

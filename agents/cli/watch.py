@@ -30,7 +30,7 @@ from population_store.protocol import (
     Stats,
     decode,
 )
-from population_store.ranking import sort_members
+from population_store.ranking import IMPROVEMENT_MIN, sort_members
 
 ROLES = ("store", "worker", *AGENT_KINDS)
 FINAL_SNAPSHOT_S = 2.0  # s: the last snapshot's deadline once the run has stopped
@@ -117,8 +117,9 @@ class Watcher:
             self.seq = up.seq
             # The history comes by query only: a new best in an update would show in the
             # population above an improvements list that does not have it yet.
-            last = self.history[-1]["objective_min"] if self.history else float("inf")
-            self.stale |= any(m.feasible and m.objective_min < last for m in up.added)
+            # (By the store's own rule, ``improves``: a near tie is not an improvement it records.)
+            last = self.history[-1]["objective_min"] if self.history else math.inf
+            self.stale |= any(m.feasible and m.objective_min < last - IMPROVEMENT_MIN for m in up.added)
 
     def online(self) -> dict[str, list[str]]:
         """Processes online, by role, from their liveliness tokens."""
@@ -253,7 +254,7 @@ def _log(w: Watcher, refresh_s: float) -> int:
 
     console = Console(width=WIDTH)
     w.wait_for_stats()
-    last_line = -math.inf
+    last_line = last_snapshot = time.monotonic() - LOG_EVERY_S
     while True:
         if time.monotonic() - last_line >= LOG_EVERY_S:
             console.print(w.log_line(), highlight=False, soft_wrap=True)
@@ -265,5 +266,8 @@ def _log(w: Watcher, refresh_s: float) -> int:
             console.print(w.render(w.online()))
             return 0
         time.sleep(refresh_s)
-        if w.seq < 0 or w.stale:
+        # Queried every LOG_EVERY_S too, as the live view does: a store gone for good (killed)
+        # then ends the watch with its TimeoutError, where the log repeated its last line.
+        if w.seq < 0 or w.stale or time.monotonic() - last_snapshot >= LOG_EVERY_S:
             w.snapshot()
+            last_snapshot = time.monotonic()
