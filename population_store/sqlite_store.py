@@ -114,6 +114,12 @@ class SqliteStore(MemoryStore):
         return json.loads(rows[0][0]).get("stop_reason") if rows else None
 
     @staticmethod
+    def read_evaluated(path: str | Path) -> int:
+        """How many evaluations a recorded run has (its archive's size)."""
+        rows = _rows(path, "SELECT count(*) FROM archive")
+        return int(rows[0][0]) if rows else 0
+
+    @staticmethod
     def read_agent_kinds(path: str | Path) -> set[str]:
         """The kinds of agent a recorded run has had (``baseline`` for the GA baseline's run)."""
         return {k for (k,) in _rows(path, "SELECT kind FROM agents")}

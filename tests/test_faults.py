@@ -150,7 +150,11 @@ def test_ctrl_c_then_resume_continues_the_same_run(tmp_path: Path) -> None:
     # A run that has stopped has nothing to resume: said, its result shown, no team started
     # (it started one that found the run over and rewrote result.json with a longer wall time).
     before = (out / "result.json").read_bytes()
-    stamps = [f.stat().st_mtime_ns for f in sorted(out.iterdir())]
+
+    def stamped() -> list[int]:  # not SQLite's -wal and -shm: this test's own reads come and go
+        return [f.stat().st_mtime_ns for f in sorted(out.iterdir()) if not f.name.endswith(("-wal", "-shm"))]
+
+    stamps = stamped()
     third = subprocess.run(
         [*ATEAMS, "run", "--resume", "--evaluator", "sleep:0.2", "--out", str(out)],
         capture_output=True,
@@ -160,7 +164,18 @@ def test_ctrl_c_then_resume_continues_the_same_run(tmp_path: Path) -> None:
     assert third.returncode == 0 and f"run {first['run']} stopped already (max_evals" in third.stderr
     assert "nothing to resume" in third.stderr and f"in {out / 'result.json'}" in third.stdout
     assert (out / "result.json").read_bytes() == before
-    assert [f.stat().st_mtime_ns for f in sorted(out.iterdir())] == stamps, "a process of a team ran"
+    assert stamped() == stamps, "a process of a team ran"
+    # One of an earlier session (interrupted, then stopped in a session killed before it wrote
+    # its own), or one damaged: rebuilt from the store, not shown as it is.
+    for stale in (json.dumps({**first, "run": result["run"]}), "{not json"):
+        (out / "result.json").write_text(stale)
+        fourth = subprocess.run(
+            [*ATEAMS, "run", "--resume", "--out", str(out)], capture_output=True, text=True, timeout=60
+        )
+        assert fourth.returncode == 0 and f"wrote {out / 'result.json'}" in fourth.stdout, fourth.stderr
+        rebuilt = json.loads((out / "result.json").read_text())
+        assert rebuilt["stop_reason"] == result["stop_reason"] and rebuilt["evaluations"] == len(keys)
+        assert f": {result['stop_reason']}" in fourth.stdout
 
 
 def test_each_agent_killed_the_search_goes_on_and_a_restart_rejoins(tmp_path: Path) -> None:

@@ -392,12 +392,13 @@ def run_cmd(
                 f"--resume: {out / 'store.sqlite'} holds a GA baseline run (ateams baseline), "
                 "which does not resume; start an A-Team run in another --out"
             )
-        if (reason := SqliteStore.read_stop_reason(out / "store.sqlite")) and (out / "result.json").exists():
+        if reason := SqliteStore.read_stop_reason(out / "store.sqlite"):
             print(
                 f"run {recorded.run} stopped already ({reason}): nothing to resume; its result:",
                 file=sys.stderr,
             )
-            _print_result(json.loads((out / "result.json").read_text()), out, wrote=False)
+            result, wrote = _stopped_result(out, recorded.run, reason)
+            _print_result(result, out, wrote=wrote)
             return
         ignored = [
             f"--{name.replace('_', '-')}"
@@ -455,6 +456,31 @@ def _warn_unrepeatable(time_limit: float | None, max_minutes: float | None) -> N
             f"ateams: note: with {flag} a --lockstep run depends on timing and will not repeat itself",
             file=sys.stderr,
         )
+
+
+def _stopped_result(out: Path, run: str, reason: str) -> tuple[dict, bool]:
+    """A stopped run's result: its result.json where that is of the run's end (this run, this
+    stop reason, every evaluation), else rebuilt from the store and written (one missing, not
+    JSON, or of an earlier session: interrupted, then stopped in a session killed before it
+    wrote its own). (result, whether it was written.)"""
+    db = out / "store.sqlite"
+    try:
+        result = json.loads((out / "result.json").read_text())
+    except (OSError, ValueError):
+        result = None
+    if (
+        isinstance(result, dict)
+        and result.get("run") == run
+        and result.get("stop_reason") == reason
+        and result.get("evaluations") == SqliteStore.read_evaluated(db)
+    ):
+        return result, False
+    from agents.run import build_result
+
+    result = build_result(db, wall_time_s=0.0)
+    result["wall_time_s"] = result["last_evaluation_s"]  # the store does not know the end
+    (out / "result.json").write_text(json.dumps(result, indent=2) + "\n")
+    return result, True
 
 
 def _print_result(result: dict, out: Path, wrote: bool = True) -> None:
