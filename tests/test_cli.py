@@ -278,7 +278,7 @@ def test_evaluates_output_files_are_checked_before_the_solve(tmp_path: Path) -> 
     --json into a missing folder failed after the table: each is now one line before anything
     is solved (no table on stdout); a --plot without a type is a PNG, named as written."""
     cases = {
-        ("--plot", str(tmp_path / "x.txt")): "a picture is .png, .svg, .pdf, not .txt",
+        ("--plot", str(tmp_path / "x.txt")): "a picture is .png, ",  # then matplotlib's types
         ("--json", str(tmp_path / "no" / "x.json")): f"no folder {tmp_path / 'no'}",
         ("--plot", str(tmp_path)): "is a folder, not a file",
     }
@@ -290,3 +290,5 @@ def test_evaluates_output_files_are_checked_before_the_solve(tmp_path: Path) -> 
     r = run("evaluate", "--params", PLAN, "--budget", "5", "--plot", str(tmp_path / "map"))
     assert r.returncode == 0 and f"wrote {tmp_path / 'map.png'}" in r.stderr
     assert (tmp_path / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    r = run("evaluate", "--params", PLAN, "--budget", "5", "--plot", str(tmp_path / "map.JPG"))
+    assert r.returncode == 0 and (tmp_path / "map.JPG").read_bytes()[:2] == b"\xff\xd8"  # any type it writes

@@ -30,21 +30,25 @@ def fail(message: str, code: int = USAGE_ERROR) -> typer.Exit:
     return typer.Exit(code)
 
 
-PICTURES = (".png", ".svg", ".pdf")  # what a --plot may be (matplotlib writes each)
+def pictures() -> list[str]:
+    """The file types matplotlib writes (.png first), imported only for a --plot."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    return [".png", *sorted(f".{k}" for k in FigureCanvasBase.get_supported_filetypes() if k != "png")]
 
 
 def output_file(path: Path | None, option: str, picture: bool = False) -> Path | None:
     """An output file checked before the work that fills it (a solve, a run): its folder exists
-    and it is not one; a picture without a file type becomes a .png, one of another type than
-    PICTURES is refused (matplotlib's error came as a traceback after the solve)."""
+    and it is not one; a picture without a file type becomes a .png, one of a type matplotlib
+    does not write is refused (its error came as a traceback after the solve)."""
     if path is None:
         return None
     if path.is_dir():
         raise fail(f"{option} {path}: is a folder, not a file")
     if picture and not path.suffix:
         path = path.with_suffix(".png")
-    if picture and path.suffix.lower() not in PICTURES:
-        raise fail(f"{option} {path}: a picture is {', '.join(PICTURES)}, not {path.suffix}")
+    if picture and path.suffix.lower() not in (kinds := pictures()):
+        raise fail(f"{option} {path}: a picture is {', '.join(kinds)}, not {path.suffix}")
     if not path.parent.is_dir():
         raise fail(f"{option} {path}: no folder {path.parent}")
     return path

@@ -85,7 +85,10 @@ def evaluate_cmd(
     json_out: Annotated[Path | None, typer.Option("--json", help="write the evaluation here")] = None,
     route: Annotated[bool, typer.Option(help="also print the UAV route node by node")] = False,
     plot: Annotated[
-        Path | None, typer.Option(help="draw the plan (map, both routes) to this PNG (or .svg, .pdf)")
+        Path | None,
+        typer.Option(
+            help="draw the plan (map, both routes) to this PNG (or .svg, .pdf, .jpg: matplotlib's types)"
+        ),
     ] = None,
 ) -> None:
     """Evaluate one UGV plan: the UAV route and the paper's Table III metrics.
