@@ -67,6 +67,29 @@ def check_config_file(path: Path | None) -> None:
         raise BusConfigError(f"zenoh config {path} does not exist")
 
 
+NAMED_FILES = (  # the config's keys that name files
+    "transport/link/tls/root_ca_certificate",
+    "transport/link/tls/listen_private_key",
+    "transport/link/tls/listen_certificate",
+    "transport/link/tls/connect_private_key",
+    "transport/link/tls/connect_certificate",
+    "transport/auth/usrpwd/dictionary_file",
+)
+
+
+def check_named_files(conf: zenoh.Config, path: Path | None) -> None:
+    """A BusConfigError when a file the config names (a certificate, a key, the passwords) is not
+    there: zenoh said it only when the session opened, as a failure to connect, and a supervisor
+    retried a config that can never work (exit 75)."""
+    for key in NAMED_FILES:
+        try:
+            named = json.loads(conf.get_json(key))
+        except (zenoh.ZError, ValueError):
+            continue
+        if isinstance(named, str) and not Path(named).is_file():
+            raise BusConfigError(f"zenoh config {path}: {key.replace('/', '.')} {named} does not exist")
+
+
 @dataclass(frozen=True)
 class BusOptions:
     """The zenoh flags shared by every command."""
@@ -84,6 +107,7 @@ class BusOptions:
             conf = zenoh.Config.from_file(str(self.config_file)) if self.config_file else zenoh.Config()
         except zenoh.ZError as exc:
             raise BusConfigError(f"zenoh config {self.config_file}: {zenoh_reason(exc)}") from None
+        check_named_files(conf, self.config_file)
         conf.insert_json5("mode", json.dumps(self.mode))
         conf.insert_json5("scouting/multicast/enabled", "false")
         if self.connect:

@@ -375,3 +375,20 @@ def test_a_team_file_that_is_a_folder_or_not_text_is_one_clear_error(tmp_path: P
     p.write_bytes(b"\xff\xfe[run]\n")
     with pytest.raises(TeamFileError, match=r"team\.toml: not a text file"):
         load_team_file(p)
+
+
+def test_a_zenoh_config_naming_a_missing_certificate_is_bad_input(tmp_path: Path) -> None:
+    """deploy/tls/client.json5 run where its certificates are not: zenoh said so only as a
+    failure to connect (exit 75, retried for ever by a supervisor); it is bad input, exit 2,
+    with the key and the path named."""
+    cfg = tmp_path / "client.json5"
+    text = (Path(__file__).parents[1] / "deploy" / "tls" / "client.json5").read_text()
+    cfg.write_text(text.replace("deploy/certs/ca.pem", str(tmp_path / "nowhere" / "ca.pem")))
+    r = subprocess.run(
+        [*ATEAMS, "worker", "--run", "x", "--config", str(cfg)], capture_output=True, text=True, timeout=60
+    )
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip() == (
+        f"ateams: error: zenoh config {cfg}: transport.link.tls.root_ca_certificate "
+        f"{tmp_path / 'nowhere' / 'ca.pem'} does not exist"
+    )
