@@ -181,7 +181,7 @@ TimeLimitOpt = Annotated[
 BudgetOpt = Annotated[
     int | None,
     typer.Option(
-        help="inner solver deterministic budget (the default mode, budget 30); not with --time-limit"
+        help="inner solver deterministic budget (default mode, the scenario's budget); not with --time-limit"
     ),
 ]
 MaxEvalsOpt = Annotated[int | None, typer.Option(min=1, help="stop after this many evaluations")]
