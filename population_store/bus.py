@@ -6,6 +6,7 @@ Loopback and no multicast scouting by default; sessions are always opened with
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -67,6 +68,7 @@ def check_config_file(path: Path | None) -> None:
         raise BusConfigError(f"zenoh config {path} does not exist")
 
 
+PLACEHOLDER_PASSWORD = "CHANGE-ME"  # deploy/tls/client.json5's: a router would refuse it, as if down
 NAMED_FILES = (  # the config's keys that name files
     "transport/link/tls/root_ca_certificate",
     "transport/link/tls/listen_private_key",
@@ -88,6 +90,12 @@ def check_named_files(conf: zenoh.Config, path: Path | None) -> None:
             continue
         if isinstance(named, str) and not Path(named).is_file():
             raise BusConfigError(f"zenoh config {path}: {key.replace('/', '.')} {named} does not exist")
+    with contextlib.suppress(zenoh.ZError, ValueError):
+        if json.loads(conf.get_json("transport/auth/usrpwd/password")) == PLACEHOLDER_PASSWORD:
+            raise BusConfigError(
+                f"zenoh config {path}: transport.auth.usrpwd.password is still {PLACEHOLDER_PASSWORD}: "
+                "set the password `ateams certs` printed"
+            )
 
 
 @dataclass(frozen=True)

@@ -392,3 +392,33 @@ def test_a_zenoh_config_naming_a_missing_certificate_is_bad_input(tmp_path: Path
         f"ateams: error: zenoh config {cfg}: transport.link.tls.root_ca_certificate "
         f"{tmp_path / 'nowhere' / 'ca.pem'} does not exist"
     )
+    # With the CA there, the shipped placeholder password: the router would refuse it, and the
+    # client said only that it could not reach a router (75), retried for ever.
+    (tmp_path / "ca.pem").write_text("a CA\n")
+    cfg.write_text(text.replace("deploy/certs/ca.pem", str(tmp_path / "ca.pem")))
+    r = subprocess.run(
+        [*ATEAMS, "worker", "--run", "x", "--config", str(cfg)], capture_output=True, text=True, timeout=60
+    )
+    assert r.returncode == 2 and r.stderr.strip() == (
+        f"ateams: error: zenoh config {cfg}: transport.auth.usrpwd.password is still CHANGE-ME: "
+        "set the password `ateams certs` printed"
+    )
+
+
+def test_certs_refuses_to_replace_a_ca_without_force(tmp_path: Path) -> None:
+    """A second `ateams certs` into the same folder made a new CA and password silently, and
+    every machine given the old ones was then refused as if the hub were down."""
+    certs = tmp_path / "certs"
+    first = subprocess.run([*ATEAMS, "certs", str(certs)], capture_output=True, text=True, timeout=60)
+    assert first.returncode == 0, first.stderr
+    ca, users = (certs / "ca.pem").read_bytes(), (certs / "users.txt").read_bytes()
+    again = subprocess.run([*ATEAMS, "certs", str(certs)], capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and again.stderr.strip() == (
+        f"ateams: error: {certs / 'ca.pem'} exists: "
+        "a new CA locks out every machine given the old one; use --force"
+    )
+    assert (certs / "ca.pem").read_bytes() == ca and (certs / "users.txt").read_bytes() == users
+    forced = subprocess.run(
+        [*ATEAMS, "certs", str(certs), "--force"], capture_output=True, text=True, timeout=60
+    )
+    assert forced.returncode == 0 and (certs / "ca.pem").read_bytes() != ca

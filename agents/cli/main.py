@@ -605,6 +605,7 @@ def certs_cmd(
     ip: Annotated[list[str], typer.Option(help="IP address(es) of the router")] = ["127.0.0.1"],  # noqa: B006
     user: str = "ateams",
     password: Annotated[str | None, typer.Option(help="default: a random one")] = None,
+    force: Annotated[bool, typer.Option(help="replace a CA already in the folder")] = False,
 ) -> None:
     """Make a test CA, a router certificate and a user/password file (for TLS and authentication).
 
@@ -613,6 +614,11 @@ def certs_cmd(
     import subprocess
 
     from agents.certs import make_certs
+
+    if (out / "ca.pem").exists() and not force:  # every machine holding the old one is refused
+        raise fail(
+            f"{out / 'ca.pem'} exists: a new CA locks out every machine given the old one; use --force"
+        )
 
     try:
         files, secret = make_certs(out, host, ip, user, password)
