@@ -6,7 +6,8 @@ A process that exits with 0 is done (the run stopped); one that exits with 2 has
 one that crashes, is killed or finds no router or store (75) is started again after a back-off
 that doubles up to a cap (and resets once it has run for a minute), unless the team's store
 has finished: the run is over. The launcher leaves when every
-process is done, or on Ctrl-C / SIGTERM.
+process is done, RUN_OVER_GRACE_S after the store finished (a process that never reached it,
+an agent started on a run already over, is stopped), or on Ctrl-C / SIGTERM.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from agents.run import AGENT_KINDS, die_with_parent
 from agents.teamfile import TeamFile
 
 HEALTHY_S = 60.0
+RUN_OVER_GRACE_S = 15.0  # s: once the store has finished, how long the others get to leave
 
 
 @dataclass
@@ -93,6 +95,7 @@ class Launcher:
     def __init__(self, team: TeamFile, log_dir: Path | None = None, out: TextIO = sys.stdout) -> None:
         self.team, self.log_dir, self.out = team, log_dir, out
         self.specs = process_specs(team)
+        self.run_over_grace_s = RUN_OVER_GRACE_S
 
     def command(self, s: Supervised) -> list[str]:
         """The command line of a supervised process (an ateams subcommand of this Python)."""
@@ -134,6 +137,7 @@ class Launcher:
                 self._start(s)
             self._say("running:\n" + self.status())
             sup = self.team.supervise
+            over_at: float | None = None  # when the store finished
             while True:
                 now = time.monotonic()
                 for s in self.specs:
@@ -179,6 +183,12 @@ class Launcher:
                 if others and all(s.done for s in others):
                     self._say("every process is done")
                     return USAGE_ERROR if any(s.code == USAGE_ERROR for s in self.specs) else 0
+                if self._run_over():
+                    over_at = over_at or now
+                    if now - over_at > self.run_over_grace_s:  # one that never reached the store
+                        left = ", ".join(s.name for s in others if not s.done)
+                        self._say(f"the run is over: stopping what still runs ({left})")
+                        return USAGE_ERROR if any(s.code == USAGE_ERROR for s in self.specs) else 0
                 time.sleep(poll_s)
         except KeyboardInterrupt:
             self._say("stopping every process")

@@ -256,6 +256,22 @@ class StoreService:
         return any(r.ok is not None and not str(r.ok.key_expr).startswith(mine) for r in replies)
 
 
+OTHER_STORE_GRACE_S = 3.0  # s: a store killed a moment ago may still be online this long
+
+
+def another_store(session: zenoh.Session, keys: Keys) -> bool:
+    """Whether another store of the run is online (its liveliness token), asked until none is or
+    OTHER_STORE_GRACE_S has passed: a restarted store's predecessor, killed, drops off at once."""
+    end = time.monotonic() + OTHER_STORE_GRACE_S
+    while True:
+        replies = session.liveliness().get(keys.alive("store", "*"), timeout=1.0)
+        if not any(r.ok is not None for r in replies):
+            return False
+        if time.monotonic() >= end:
+            return True
+        time.sleep(0.25)
+
+
 def run_store(opts: BusOptions, run: str, db: Path, config: RunConfig | None, linger_s: float = 3.0) -> int:
     """Serve until the run stops, then linger so every process hears it: until no agent,
     worker or watcher is left on the run, linger_s at most. The whole linger cost every run 3 s at its end
@@ -265,9 +281,23 @@ def run_store(opts: BusOptions, run: str, db: Path, config: RunConfig | None, li
         log.error("%s holds run %r, not %r", db, store.config.run, run)
         return 2
     with open_session(opts) as session:
+        if another_store(session, Keys(run)):
+            log.error(
+                "another store serves run %s on this bus already: refusing (two stores of one run "
+                "cross their results); stop it, or give this one another run id",
+                run,
+            )
+            store.close()
+            return 2
         svc = StoreService(session, store, run)
         svc.serve()
         log.info("store serving run %s from %s (%d evaluated)", run, db, store.evaluated)
+        if store.stopped:
+            log.warning(
+                "run %s stopped already (%s): nothing to do; a new run needs another database or run id",
+                run,
+                store.stop_reason,
+            )
         stopped_at = None
         while True:
             stats = svc.tick()

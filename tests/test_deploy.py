@@ -259,7 +259,9 @@ launcher.specs = [
     Supervised("worker0", ["raise SystemExit(75)"]),
     Supervised("worker1", ["import time; time.sleep(3); raise SystemExit(3)"]),
     Supervised("worker2", ["raise SystemExit(2)"]),
+    Supervised("agent", ["import time; time.sleep(60)"]),  # never reached the store: stopped
 ]
+launcher.run_over_grace_s = 4.0
 t0 = time.monotonic()
 code = launcher.run(poll_s=0.05)
 print(f"took {time.monotonic() - t0:.1f} s")
@@ -273,6 +275,7 @@ sys.exit(code)
     assert out.count("started worker2") == 1 and "worker2 not restarted: the run" not in out
     assert "store finished" in out and "worker0 not restarted: the run has stopped" in out
     assert "worker1 exited with 3 after the run stopped; not restarted" in out
+    assert "the run is over: stopping what still runs (agent)" in out
     assert out.count("started worker0") == 1 and float(out.split("took ")[1].split()[0]) < 20, out
 
 

@@ -435,3 +435,41 @@ def test_a_result_the_store_refuses_is_replaced_by_a_failed_one_not_offered_for_
         _q = other.declare_queryable(keys.complete, fail_inside)
         ack = deliver(cluster.session, keys, req, params, threading.Event())
     assert not ack.accepted and len(internal) == 1
+
+
+def test_a_second_store_of_a_run_on_the_bus_refuses_to_serve(tmp_path: Path) -> None:
+    """Two stores of one run (a second hub launched by mistake) both served it: the workers'
+    results crossed ("ignored a result ... job 64 is of ...") and the watch saw one store. The
+    second now sees the first online, refuses with exit 2 (bad input: a launcher leaves it),
+    and the first serves on."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    procs: list[subprocess.Popen] = []
+
+    def start(*args: str, log: str) -> subprocess.Popen:
+        p = subprocess.Popen([*ATEAMS, *args], stdout=(tmp_path / log).open("wb"), stderr=subprocess.STDOUT)
+        procs.append(p)
+        return p
+
+    try:
+        start("router", "--listen", endpoint, log="router.log")
+        store = ["store", "--run", "twice", "--connect", endpoint]
+        first = start(*store[:1], "--db", str(tmp_path / "a.sqlite"), *store[1:], log="first.log")
+        wait_for(lambda: "store serving run twice" in (tmp_path / "first.log").read_text(), 60, "the store")
+        second = start(*store[:1], "--db", str(tmp_path / "b.sqlite"), *store[1:], log="second.log")
+        assert second.wait(60) == 2
+        assert (
+            "another store serves run twice on this bus already: refusing"
+            in (tmp_path / "second.log").read_text()
+        )
+        watched = subprocess.run(
+            [*ATEAMS, "watch", "--connect", endpoint, "--run", "twice", "--once"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert watched.returncode == 0 and first.poll() is None, watched.stderr
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            p.wait(10)
