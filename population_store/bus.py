@@ -225,7 +225,7 @@ def request(
         if err == "Timeout":
             raise TimeoutError(f"{key}: no answer within {timeout_s} s")
         raise ProtocolError(f"{key}: {err}")
-    raise TimeoutError(f"{key}: nobody answers (is the store running?)")
+    raise TimeoutError(f"{key}: nobody answers (is the store running, and is the run id right?)")
 
 
 def request_retry(
@@ -253,7 +253,11 @@ def request_retry(
                 raise TimeoutError(f"{exc}; gave up after {deadline_s:g} s") from None
             if now >= say:
                 say = now + OUTAGE_SAY_S
-                log.warning("%s: no answer for %.0f s; still trying", key, now - start)
+                log.warning(
+                    "%s: no answer for %.0f s; still trying (is the store up, and is the run id right?)",
+                    key,
+                    now - start,
+                )
             if stop is not None:
                 stop.wait(delay)
             else:

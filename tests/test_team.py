@@ -428,7 +428,10 @@ def test_a_silent_store_is_retried_with_warnings_then_said_in_one_line(
         assert info.value.exit_code == 75  # no store on the run: a later try may find one
         (line,) = capsys.readouterr().err.strip().splitlines()
         assert line.startswith("ateams: error: ateams/nobody/config: ") and "gave up after 1.5 s" in line
-        assert any("no answer for" in r.getMessage() for r in caplog.records)
+        assert any(
+            "no answer for" in r.getMessage() and "is the run id right?" in r.getMessage()
+            for r in caplog.records
+        )
     finally:
         router.terminate()
         router.wait(10)
