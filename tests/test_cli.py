@@ -219,6 +219,15 @@ def test_report_on_a_file_that_is_not_a_result_says_so(tmp_path: Path) -> None:
         assert f"{tmp_path / name}: not a result.json of ateams run" in r.stderr
 
 
+def test_launch_of_a_team_file_that_starts_nothing_says_so(tmp_path: Path) -> None:
+    team = tmp_path / "team.toml"
+    team.write_text('[bus]\nconnect = ["tcp/127.0.0.1:9"]\n[run]\nid = "x"\n')
+    r = run("launch", str(team), timeout=60)
+    assert r.returncode == 2 and r.stderr.strip() == (
+        f"ateams: error: {team}: starts nothing: give a [router], a [store], workers or [agents]"
+    )
+
+
 def test_launch_with_a_log_folder_it_cannot_make_is_one_line(tmp_path: Path) -> None:
     team = tmp_path / "team.toml"
     team.write_text('workers = 1\n[run]\nid = "x"\n')

@@ -595,7 +595,10 @@ def launch_cmd(
         team = load_team_file(team_file)
     except TeamFileError as exc:
         raise fail(str(exc)) from None
-    raise typer.Exit(Launcher(team, logs).run())
+    launcher = Launcher(team, logs)
+    if not launcher.specs:  # it showed an empty table and waited for ever
+        raise fail(f"{team_file}: starts nothing: give a [router], a [store], workers or [agents]")
+    raise typer.Exit(launcher.run())
 
 
 @app.command("certs")
