@@ -237,13 +237,11 @@ def _stop_reason(db: sqlite3.Connection) -> str:
     return json.loads(state)["stop_reason"] or ""
 
 
-def test_the_launcher_does_not_restart_a_process_once_the_store_has_finished() -> None:
-    """The store exits 0 when the run has stopped; a process that failed before that and waits
-    out its back-off, or fails after it, is not started again against no store: the launcher
-    ends at once; one that exits 2 (bad input) is not started again at all, one that found no
-    router or store (75) is. The processes are stand-ins (a sleep that exits 0, exits 75, 3
-    and 2); the launcher is the real one."""
-    script = """
+def _launch_stand_ins(specs: str, grace_s: float | None = None) -> tuple[int, str, float]:
+    """The real launcher over stand-in processes (``specs``: lines of Supervised(name, [python
+    code])), in a child Python: (its exit code, its output, seconds it took)."""
+    grace = f"launcher.run_over_grace_s = {grace_s}" if grace_s is not None else ""
+    script = f"""
 import sys, time
 from agents.launch import Launcher, Supervised
 from agents.teamfile import TeamFile
@@ -252,65 +250,63 @@ class StandIns(Launcher):
     def command(self, s):
         return [sys.executable, "-c", s.args[0]]
 
-team = TeamFile.model_validate({"run": {"id": "x"}, "supervise": {"backoff_s": 30}})
+team = TeamFile.model_validate({{"run": {{"id": "x"}}, "supervise": {{"backoff_s": 30}}}})
 launcher = StandIns(team)
 launcher.specs = [
+{specs}
+]
+{grace}
+t0 = time.monotonic()
+code = launcher.run(poll_s=0.05)
+print(f"took {{time.monotonic() - t0:.1f}} s")
+sys.exit(code)
+"""
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    return r.returncode, r.stdout + r.stderr, float(r.stdout.split("took ")[1].split()[0])
+
+
+def test_the_launcher_does_not_restart_a_process_once_the_store_has_finished() -> None:
+    """The store exits 0 when the run has stopped; a process that failed before that and waits
+    out its back-off, or fails after it, is not started again against no store: the launcher
+    ends at once; one that exits 2 (bad input) is not started again at all, one that found no
+    router or store (75) is; one still running after the grace is stopped. The processes are
+    stand-ins (a sleep that exits 0, exits 75, 3 and 2, a long sleep)."""
+    code, out, took = _launch_stand_ins(
+        """
     Supervised("store", ["import time; time.sleep(1.5)"]),
     Supervised("worker0", ["raise SystemExit(75)"]),
     Supervised("worker1", ["import time; time.sleep(3); raise SystemExit(3)"]),
     Supervised("worker2", ["raise SystemExit(2)"]),
     Supervised("agent", ["import time; time.sleep(60)"]),  # never reached the store: stopped
-]
-launcher.run_over_grace_s = 4.0
-t0 = time.monotonic()
-code = launcher.run(poll_s=0.05)
-print(f"took {time.monotonic() - t0:.1f} s")
-sys.exit(code)
-"""
-    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
-    out = r.stdout
-    assert r.returncode == 2, out + r.stderr  # a process had bad input: said at the end too
+""",
+        grace_s=4.0,
+    )
+    assert code == 2, out  # a process had bad input: said at the end too
     assert "worker0 exited with 75; restarting in 30 s" in out  # before the store finished
     assert "worker2 exited with 2 (bad input: see its log); not restarted" in out
     assert out.count("started worker2") == 1 and "worker2 not restarted: the run" not in out
     assert "store finished" in out and "worker0 not restarted: the run has stopped" in out
     assert "worker1 exited with 3 after the run stopped; not restarted" in out
     assert "the run is over: stopping what still runs (agent)" in out
-    assert out.count("started worker0") == 1 and float(out.split("took ")[1].split()[0]) < 20, out
+    assert out.count("started worker0") == 1 and took < 20, out
 
 
 def test_a_store_with_bad_input_stops_the_launcher_and_is_no_finished_run() -> None:
     """A store that exits 2 (its database another run's, say) is not a run that has finished:
     a worker that then finds no store (75) was counted as late for a run over, and the launcher
     said every process was done and exited 0. It now stops everything and exits 2."""
-    script = """
-import sys, time
-from agents.launch import Launcher, Supervised
-from agents.teamfile import TeamFile
-
-class StandIns(Launcher):
-    def command(self, s):
-        return [sys.executable, "-c", s.args[0]]
-
-team = TeamFile.model_validate({"run": {"id": "x"}, "supervise": {"backoff_s": 30}})
-launcher = StandIns(team)
-launcher.specs = [
+    code, out, took = _launch_stand_ins(
+        """
     Supervised("store", ["import time; time.sleep(0.5); raise SystemExit(2)"]),
     Supervised("worker0", ["raise SystemExit(75)"]),
     Supervised("worker1", ["import time; time.sleep(60)"]),
-]
-t0 = time.monotonic()
-code = launcher.run(poll_s=0.05)
-print(f"took {time.monotonic() - t0:.1f} s")
-sys.exit(code)
 """
-    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
-    out = r.stdout
-    assert r.returncode == 2, out + r.stderr
+    )
+    assert code == 2, out
     assert "worker0 exited with 75; restarting in 30 s" in out
     assert "store exited with 2 (bad input: see its log); not restarted" in out
     assert "stopping every process: the store cannot run" in out and "run has stopped" not in out
-    assert float(out.split("took ")[1].split()[0]) < 20, out  # worker1 stopped, not waited for
+    assert took < 20, out  # worker1 stopped, not waited for
 
 
 @pytest.mark.parametrize(
