@@ -276,6 +276,7 @@ def run_store(opts: BusOptions, run: str, db: Path, config: RunConfig | None, li
     """Serve until the run stops, then linger so every process hears it: until no agent,
     worker or watcher is left on the run, linger_s at most. The whole linger cost every run 3 s at its end
     (a 4-evaluation run took 5.1 s, 3 of them after its last process had gone)."""
+    created = not Path(db).exists()
     store = SqliteStore.create_or_open(db, config)
     if store.config.run != run:
         log.error("%s holds run %r, not %r", db, store.config.run, run)
@@ -288,6 +289,9 @@ def run_store(opts: BusOptions, run: str, db: Path, config: RunConfig | None, li
                 run,
             )
             store.close()
+            if created:  # not left behind as a run nobody serves
+                for f in (Path(db), Path(f"{db}-wal"), Path(f"{db}-shm")):
+                    f.unlink(missing_ok=True)
             return 2
         svc = StoreService(session, store, run)
         svc.serve()

@@ -457,6 +457,7 @@ def test_a_second_store_of_a_run_on_the_bus_refuses_to_serve(tmp_path: Path) -> 
         wait_for(lambda: "store serving run twice" in (tmp_path / "first.log").read_text(), 60, "the store")
         second = start(*store[:1], "--db", str(tmp_path / "b.sqlite"), *store[1:], log="second.log")
         assert second.wait(60) == 2
+        assert not (tmp_path / "b.sqlite").exists()  # the database it created is not left behind
         assert (
             "another store serves run twice on this bus already: refusing"
             in (tmp_path / "second.log").read_text()
