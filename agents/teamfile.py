@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import difflib
 import os
 import tomllib
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, get_args
 
 from pydantic import (
     AfterValidator,
@@ -173,4 +174,21 @@ def load_team_file(path: Path) -> TeamFile:
         e = exc.errors()[0]
         loc = ".".join(str(p) for p in e["loc"])
         where = f"field {loc}: " if loc else ""  # a check across sections names its fields itself
+        if e["type"] == "extra_forbidden":  # pydantic's "Extra inputs are not permitted"
+            raise TeamFileError(f"{path}: {unknown_key(e['loc'])}") from None
         raise TeamFileError(f"{path}: {where}{e['msg'].removeprefix('Value error, ')}") from None
+
+
+def unknown_key(loc: tuple) -> str:
+    """An unknown key named with the keys of its table, the nearest first (a typo: max_eval)."""
+    model: type[BaseModel] = TeamFile
+    for part in loc[:-1]:
+        annotation = model.model_fields[str(part)].annotation
+        model = next(
+            a for a in (annotation, *get_args(annotation)) if isinstance(a, type) and issubclass(a, BaseModel)
+        )
+    name, known = str(loc[-1]), list(model.model_fields)
+    near = difflib.get_close_matches(name, known, n=1)
+    table = f"[{'.'.join(map(str, loc[:-1]))}] " if len(loc) > 1 else ""
+    hint = f"did you mean {near[0]}? " if near else ""
+    return f"unknown key {table}{name}: {hint}the keys are {', '.join(known)}"

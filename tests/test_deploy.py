@@ -330,6 +330,14 @@ def test_a_store_with_bad_input_stops_the_launcher_and_is_no_finished_run() -> N
             'field workers: expected a number of workers 0-256 or "cores", got 300',
         ),
         ('[bus]\nconfig = "no.json5"\n[run]\nid = "x"\n', "zenoh config no.json5 does not exist"),
+        (
+            '[run]\nid = "x"\nmax_eval = 3\n',
+            "unknown key [run] max_eval: did you mean max_evals? the keys are id, ",
+        ),
+        (
+            'worker = 2\n[run]\nid = "x"\n',
+            "unknown key worker: did you mean workers? the keys are bus, router,",
+        ),
     ],
 )
 def test_a_bad_team_file_is_one_clear_error(tmp_path: Path, text: str, needle: str) -> None:
