@@ -182,19 +182,23 @@ class Launcher:
                 others = [s for s in self.specs if s.name != "router"]
                 if others and all(s.done for s in others):
                     self._say("every process is done")
-                    return USAGE_ERROR if any(s.code == USAGE_ERROR for s in self.specs) else 0
+                    return self._exit_code()
                 if self._run_over():
                     over_at = over_at or now
                     if now - over_at > self.run_over_grace_s:  # one that never reached the store
                         left = ", ".join(s.name for s in others if not s.done)
                         self._say(f"the run is over: stopping what still runs ({left})")
-                        return USAGE_ERROR if any(s.code == USAGE_ERROR for s in self.specs) else 0
+                        return self._exit_code()
                 time.sleep(poll_s)
         except KeyboardInterrupt:
             self._say("stopping every process")
             return 0
         finally:
             self.stop()
+
+    def _exit_code(self) -> int:
+        """The launcher's own: 2 if any process had bad input, else 0."""
+        return USAGE_ERROR if any(s.code == USAGE_ERROR for s in self.specs) else 0
 
     def _run_over(self) -> bool:
         """Whether this team's store has finished (it exits with 0 once the run has stopped):

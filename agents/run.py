@@ -281,6 +281,14 @@ def _interrupt(*_: object) -> None:
     raise KeyboardInterrupt
 
 
+def recorded_result(db: Path) -> dict:
+    """The result file from a store's database alone (``ateams report`` of a database, a
+    stopped run's resume): its wall time the last evaluation's, the store not knowing the end."""
+    result = build_result(db, wall_time_s=0.0)
+    result["wall_time_s"] = result["last_evaluation_s"]
+    return result
+
+
 def build_result(db: Path, wall_time_s: float, interrupted: bool = False) -> dict:
     """The result file, from the store's database."""
     config = SqliteStore.read_config(db)

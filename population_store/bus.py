@@ -79,10 +79,11 @@ NAMED_FILES = (  # the config's keys that name files
 )
 
 
-def check_named_files(conf: zenoh.Config, path: Path | None) -> None:
+def check_config_values(conf: zenoh.Config, path: Path | None) -> None:
     """A BusConfigError when a file the config names (a certificate, a key, the passwords) is not
-    there: zenoh said it only when the session opened, as a failure to connect, and a supervisor
-    retried a config that can never work (exit 75)."""
+    there, or its password is still the shipped placeholder: zenoh said either only when the
+    session opened, as a failure to connect, and a supervisor retried a config that can never
+    work (exit 75)."""
     for key in NAMED_FILES:
         try:
             named = json.loads(conf.get_json(key))
@@ -115,7 +116,7 @@ class BusOptions:
             conf = zenoh.Config.from_file(str(self.config_file)) if self.config_file else zenoh.Config()
         except zenoh.ZError as exc:
             raise BusConfigError(f"zenoh config {self.config_file}: {zenoh_reason(exc)}") from None
-        check_named_files(conf, self.config_file)
+        check_config_values(conf, self.config_file)
         conf.insert_json5("mode", json.dumps(self.mode))
         conf.insert_json5("scouting/multicast/enabled", "false")
         if self.connect:

@@ -478,10 +478,9 @@ def _stopped_result(out: Path, run: str, reason: str) -> tuple[dict, bool]:
         and result.get("evaluations") == SqliteStore.read_evaluated(db)
     ):
         return result, False
-    from agents.run import build_result
+    from agents.run import recorded_result
 
-    result = build_result(db, wall_time_s=0.0)
-    result["wall_time_s"] = result["last_evaluation_s"]  # the store does not know the end
+    result = recorded_result(db)
     (out / "result.json").write_text(json.dumps(result, indent=2) + "\n")
     return result, True
 
@@ -672,15 +671,14 @@ def report_cmd(
     with result.open("rb") as f:
         is_db = f.read(16) == b"SQLite format 3\x00"
     if is_db:
-        from agents.run import build_result
+        from agents.run import recorded_result
 
         if SqliteStore.read_config(result) is None:
             raise fail(f"{result}: a database without a run")
         target = (out or result.parent) / "result.json"
         if target.exists() and _rebuilt_from(target) != str(result.resolve()):
             raise fail(f"{target} exists (the run's own result): report it, or give another --out")
-        recorded = build_result(result, wall_time_s=0.0)
-        recorded["wall_time_s"] = recorded["last_evaluation_s"]  # the store does not know the end
+        recorded = recorded_result(result)
         recorded["rebuilt_from"] = str(result.resolve())
         target.parent.mkdir(parents=True, exist_ok=True)
         target.write_text(json.dumps(recorded, indent=2) + "\n")
