@@ -12,7 +12,7 @@ from agents.search import AGENTS, ParamSpace, to_remove
 from agents.search.constructor import Constructor
 from agents.search.ga import GAImprover
 from agents.search.nelder_mead import NelderMeadImprover
-from agents.search.sweep import DIAL_TOGETHER, POSITIONS, StopSweepImprover
+from agents.search.sweep import DIAL_TOGETHER, POSITIONS, StopSweepImprover, closing
 from inner_solver import canonical_plan
 from population_store.protocol import Member
 from population_store.ranking import sort_members
@@ -1097,7 +1097,7 @@ def test_the_stop_sweep_dials_each_depots_first_feasible_plan_before_the_run_sta
     agent.step(ctx)
     best = ctx.population()[0]
     assert best.objective_min == 13.0 and list(space.to_road(best.params)[2:4]) == [5.0, 8.0]
-    assert len(ctx.asked) <= 16  # bisections, not a minute at a time
+    assert len(ctx.asked) <= 18  # bisections and a wrong guess each (this gap is not all wait)
     assert not agent.swept
     asked = len(ctx.asked)
     agent.step(ctx)
@@ -1148,6 +1148,75 @@ def test_the_dial_asks_two_waits_a_round_at_priority_1_and_finds_the_least_feasi
     assert len(rounds) < len(one.asked)
 
 
+def test_a_dial_guesses_the_wait_where_the_gap_closes_a_minute_a_minute(space: ParamSpace) -> None:
+    """Where a plan's gap is all wait (it falls a minute a minute down to the least feasible
+    wait), the dial asks the wait where the gap would close and the minute under it: w2 from 41
+    (gap 33.4) settled in one round after the plan's own, against the rounds of a bisection over
+    2-50. Where the guess is wrong (w1 here: the gap is not its wait), the dial still ends at the
+    least feasible wait; where the plan is feasible down to the least wait, the guess is that
+    wait; one wait a round (a sweep's position) asks the minute under the guess with it."""
+    lo, hi = space.road_bounds()
+    mid = (lo + hi) / 2
+
+    def gap(x: list[float]) -> tuple[float, bool]:
+        w1, w2 = space.to_road(x)[2:4]
+        return float(w2 - 8 + 0.4), bool(w2 >= 8 and w1 >= 5)
+
+    first = space.from_road(np.array([mid[0], mid[1], 30.0, 41.0, 3.0]))
+    ctx = FakeContext(space, gap, members={"f": member("f", first, 33.4, eval_index=20)})
+    rounds = recorded_rounds(ctx)
+    StopSweepImprover().step(ctx)
+    best = ctx.population()[0]
+    assert best.objective_min == pytest.approx(0.4)
+    assert space.to_road(best.params)[3] == 8.0
+    assert rounds[:2] == [(1, 1), (2, 1)]  # the plan's own wait (known), then 8 and 7: w2 settled
+    w1 = [space.to_road(x)[2] for x in ctx.asked[3:]]
+    assert w1[:3] == [30.0, 28.0, 29.0]  # w1's gap (0.4) is not its wait: the guess misses
+    assert min(space.to_road(m.params)[2] for m in ctx.population() if m.feasible) == 5.0
+
+    # A bisection from the same plan (the gap taken as no guide) takes more rounds for w2
+    # alone, to the same wait.
+    plain = FakeContext(space, gap, members={"f": member("f", first, 33.4, eval_index=20)})
+    plain_rounds = recorded_rounds(plain)
+    r = space.to_road(first)
+    found = StopSweepImprover().least_wait(r, 3, plain, together=DIAL_TOGETHER, guess=False)
+    assert found is not None and space.to_road(found.params)[3] == 8.0
+    assert len(plain_rounds) > 2
+
+    # A sweep's position feasible down to the least wait, its gap longer than the wait: the
+    # guess is the least wait, two evaluations in all (a bisection took five).
+    flat = FakeContext(space, lambda x: (40.0 + space.to_road(x)[3], True))
+    r = space.to_road(first)
+    r[3] = 19.0
+    found = StopSweepImprover().least_wait(r, 3, flat)
+    assert [space.to_road(x)[3] for x in flat.asked] == [19.0, 2.0]
+    assert found is not None and found.objective_min == 42.0
+
+    # One wait a round, the gap all wait: the guess and the minute under it, one round.
+    one = FakeContext(space, gap)
+    rounds = recorded_rounds(one)
+    found = StopSweepImprover().least_wait(space.to_road(first), 3, one)
+    assert found is not None and space.to_road(found.params)[3] == 8.0
+    assert rounds == [(1, 0), (2, 0)]
+
+
+@pytest.mark.parametrize(
+    ("below", "above", "gap", "together", "asked"),
+    [
+        (1, 41, 33.4, 2, [7, 8]),  # the gap closes at 8
+        (1, 41, 33.4, 1, [7, 8]),  # one wait a round asks the minute under too
+        (1, 19, 59.0, 1, [2]),  # the gap is longer than the wait: the least wait alone
+        (1, 30, 0.4, 2, [28, 29]),  # under a minute: a minute under it
+        (5, 7, 9.0, 2, [6]),  # one wait left between them
+        (1, 41, 33.4, 3, [6, 7, 8]),  # ``together`` waits when more than two
+    ],
+)
+def test_closing_guesses_within_the_interval(
+    below: int, above: int, gap: float, together: int, asked: list[int]
+) -> None:
+    assert closing(below, above, gap, together) == asked
+
+
 def test_a_dial_gives_way_to_a_much_better_plan_of_a_depot_not_dialled_yet(space: ParamSpace) -> None:
     """Scenario 3's warm-up (comparison seed 3: depot 2's dial from 12.47, depot 3's 1.03
     arriving during its first round), here 60 and 40: the dial stops after that round, depot 3's
@@ -1172,10 +1241,11 @@ def test_a_dial_gives_way_to_a_much_better_plan_of_a_depot_not_dialled_yet(space
     ctx.evaluate = arrives_in_the_first_round
     agent = StopSweepImprover()
     agent.step(ctx)
-    assert calls == [2.0] * DIAL_TOGETHER  # one round of depot 2's, then it gave way
+    first_round = len(calls)
+    assert calls == [2.0]  # depot 2's first round (its plan's own wait), then it gave way
     assert agent.dialled == set()
     agent.step(ctx)
-    assert calls[DIAL_TOGETHER] == 3.0 and set(calls[DIAL_TOGETHER:]) == {3.0}
+    assert set(calls[first_round:]) == {3.0}
     assert agent.dialled == {3.0}
     best3 = min(m.objective_min for m in ctx.population() if m.feasible and m.params[6] == 3.0)
     assert best3 == 13.0

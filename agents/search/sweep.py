@@ -65,6 +65,20 @@ where a dial runs whole in its turn, two waits a round only cost evaluations (sc
 target after a median 226 against 179). Between rounds a dial gives way to a plan of a depot not
 dialled yet more than a minute better than its own depot's best (``dial``).
 
+Every least-wait search, a dial's, a sweep position's or a twin's, asks after its first
+feasible wait where that plan's gap would close, a minute a minute, and the minute under it
+(``closing``), before it cuts the interval: one round where the gap is all wait, one
+evaluation where the plan is feasible down to the least wait, a round lost where neither.
+Asynchronous runs, dev seeds 100-104, against the cuts alone, of a version that asked the
+guess alone where a search asks one wait a round (a sweep's positions, a twin): scenario 2's
+evaluations to the best-found target 230/276/288/324/265 against 234/271/315/312/289 (the last
+stop, the same machine); scenario 3's, a version without the floor at the least wait either,
+66/48/18/37/16 against 63/56/32/43/24 the same day (with the guess in the dials alone
+81/49/23/35/16). Without the floor, the guess everywhere or in the dials alone, seed 104 of
+scenario 2 converged on the plateau (22.96, 23.57): in the second, its third stop-2 pass was
+two positions short of the basin when the run stopped, having bisected w2 at each position
+feasible down to 2 (19, 10, 5, 3, 2: five evaluations where one does).
+
 A stalled run with a depot that has no feasible plan scouts that depot first (``scout``): both
 stops on a grid, the waits at their longest within the UGV's energy, until a row of the grid has
 a feasible plan, which the dial then takes down. On scenario 1 depot 3's only feasible plans are
@@ -317,16 +331,19 @@ class StopSweepImprover:
         sweeping: bool = True,
         together: int = 1,
         gives_way: Callable[[], bool] | None = None,
+        guess: bool = True,
     ) -> Member | None:
         """Evaluate down to the feasible plan with the least whole-minute wait ``gene`` at road
         point ``r``: the best feasible plan evaluated on the way (None if none). ``together``
         waits a round, evaluated as one batch (the interval cut into ``together + 1`` parts;
         1 is a bisection). A sweep's plans are not swept again. ``gives_way``, asked after each
-        round, ends it (``_GivesWay``) when true."""
+        round, ends it (``_GivesWay``) when true. With ``guess``, the round after the first
+        feasible wait asks where its gap would close (``closing``) instead of a cut."""
         lo, hi = ctx.space.road_bounds()
         w_lo, w_hi = round(lo[gene]), round(hi[gene])
 
         found: list[Member] = []
+        gaps: dict[int, float] = {}  # the objective of each feasible wait evaluated
 
         def feasible(ws: list[int]) -> list[bool]:
             plans = [with_wait(r, gene, w, ctx) for w in ws]
@@ -334,7 +351,7 @@ class StopSweepImprover:
             asked = [p for p, ok in zip(plans, within, strict=True) if ok]
             results = iter(ctx.evaluate(asked) if asked else [])
             out = []
-            for ok in within:
+            for w, ok in zip(ws, within, strict=True):
                 m = next(results) if ok else None
                 if ok and m is None:
                     raise _Stopped
@@ -342,22 +359,23 @@ class StopSweepImprover:
                     self.swept.add(m.key)
                 if m is not None and m.feasible:
                     found.append(m)
+                    gaps[w] = m.objective_min
                 out.append(m is not None and m.feasible)
             if gives_way is not None and gives_way():
                 raise _GivesWay
             return out
 
         w0 = min(max(round(r[gene]), w_lo), w_hi)
-        first = [w0, *cuts(w_lo - 1, w0, together)]  # w0 and, with it, together - 1 waits under it
-        ok0, *oks = feasible(first)
-        if ok0:  # w_lo - 1 known infeasible (virtual), w0 known feasible
-            below, above = narrowed(w_lo - 1, w0, first[1:], oks)
+        if feasible([w0])[0]:  # w_lo - 1 known infeasible (virtual), w0 known feasible
+            below, above = w_lo - 1, w0
         elif (top := self.longest_within_energy(r, gene, w0, w_hi, ctx)) > w0 and feasible([top])[0]:
             below, above = w0, top
         else:
             return least_objective(found)
         while above - below > 1:
-            ws = cuts(below, above, together + 1)
+            ws = closing(below, above, gaps[above], together) if guess else []
+            guess = False
+            ws = ws or cuts(below, above, together + 1)
             below, above = narrowed(below, above, ws, feasible(ws))
         return least_objective(found)
 
@@ -374,6 +392,20 @@ class StopSweepImprover:
 def cuts(below: int, above: int, parts: int) -> list[int]:
     """The whole minutes that cut (below, above) into ``parts`` parts (none for 1)."""
     return sorted({below + (above - below) * i // parts for i in range(1, parts)} - {below, above})
+
+
+def closing(below: int, above: int, gap: float, together: int) -> list[int]:
+    """The wait where feasible wait ``above``'s gap of ``gap`` minutes would close, a minute a
+    minute (at least one minute under ``above``, no lower than the least wait over ``below``),
+    and the minute under it (``together`` minutes, if more), those within (below, above). Why:
+    shortening a wait ends the UGV's route that much sooner, so wherever the plan stays
+    feasible the gap falls a minute a minute (the module's note), and the least feasible wait
+    is rarely further down than that: where the plan's gap is all wait, the guess and the
+    minute under it settle it in one round (a bisection over 2-50 takes five or six), and
+    where the plan is feasible down to the least wait, one evaluation does; a wrong guess
+    loses that round (measured: the module's note)."""
+    at = max(below + 1, above - max(1, math.floor(gap)))
+    return [w for w in range(at - max(2, together) + 1, at + 1) if below < w < above]
 
 
 def narrowed(below: int, above: int, ws: list[int], oks: list[bool]) -> tuple[int, int]:
