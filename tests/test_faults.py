@@ -13,6 +13,9 @@ from pathlib import Path
 import pytest
 
 from agents.run import AGENT_KINDS
+from population_store.protocol import RunConfig
+from population_store.sqlite_store import SqliteStore
+from scenarios import load_scenario
 from tests.cluster import Cluster
 from tests.helpers import ATEAMS, free_port, start_sleep_run, wait_for
 
@@ -474,3 +477,34 @@ def test_a_second_store_of_a_run_on_the_bus_refuses_to_serve(tmp_path: Path) -> 
             p.terminate()
         for p in procs:
             p.wait(10)
+
+
+def test_a_store_started_on_a_stopped_run_says_so_and_ends(tmp_path: Path) -> None:
+    """A store given the database of a run that has stopped (a hub started again on it by
+    mistake) says the run is over and what a new one needs, and ends without changing it."""
+    db = tmp_path / "done.sqlite"
+    store = SqliteStore(
+        db, RunConfig(run="done", scenario=load_scenario("scenario1").model_dump(), max_evals=1)
+    )
+    store.stop("max_evals reached")
+    store.close()
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = subprocess.Popen(
+        [*ATEAMS, "router", "--listen", endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT
+    )
+    try:
+        served = subprocess.run(
+            [*ATEAMS, "store", "--db", str(db), "--run", "done", "--connect", endpoint],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert served.returncode == 0, served.stderr
+        assert (
+            "run done stopped already (max_evals reached): nothing to do; a new run needs another "
+            "database or run id" in served.stderr
+        )
+        assert SqliteStore.read_stop_reason(db) == "max_evals reached"
+    finally:
+        router.terminate()
+        router.wait(10)
