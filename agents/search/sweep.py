@@ -166,7 +166,8 @@ class StopSweepImprover:
     def dial(self, m: Member, ctx: Context) -> None:
         """``m``'s waits brought down where its stops are: w2 (the mission's last wait) to its
         least feasible whole minute, then w1 at that (about fourteen evaluations in eight
-        rounds). The plans it evaluates stay sweepable: a dial is not a sweep.
+        rounds by cuts alone, fewer where the gap is all wait: ``closing``). The plans it
+        evaluates stay sweepable: a dial is not a sweep.
 
         Between rounds it gives way to a plan of a depot not dialled yet more than STALL_MIN
         better than its depot's best (that depot is dialled first; this one again after it,
@@ -372,9 +373,10 @@ class StopSweepImprover:
             below, above = w0, top
         else:
             return least_objective(found)
+        first_round = guess
         while above - below > 1:
-            ws = closing(below, above, gaps[above], together) if guess else []
-            guess = False
+            ws = closing(below, above, gaps[above], together) if first_round else []
+            first_round = False
             ws = ws or cuts(below, above, together + 1)
             below, above = narrowed(below, above, ws, feasible(ws))
         return least_objective(found)
