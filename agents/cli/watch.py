@@ -84,6 +84,13 @@ class Watcher:
             if snap.stopped:
                 self.stopped_reason = snap.stop_reason
 
+    def final_snapshot(self) -> None:
+        """The run's last population once it has stopped (or as of the stats, for --once); the
+        view so far if the store has gone (it lingers at most 3 s for the run's processes to
+        hear the stop)."""
+        with contextlib.suppress(TimeoutError):
+            self.snapshot(deadline_s=FINAL_SNAPSHOT_S)
+
     def _on_stats(self, sample: zenoh.Sample) -> None:
         try:
             st = decode(sample.payload.to_bytes(), Stats, run=self.run)
@@ -215,6 +222,14 @@ class Watcher:
 
 WIDTH = 140  # columns of a view that is not drawn on a terminal (--once, a log)
 LOG_EVERY_S = 5.0  # s: a progress line this often when the output is not a terminal
+SNAPSHOT_EVERY_S = 5.0  # s: a live view queries the store this often besides gaps and new bests
+
+
+def _requery_due(w: Watcher, last_snapshot: float, every_s: float) -> bool:
+    """Whether a view queries the store again: after a gap in the updates, a new best the
+    history lacks (``stale``), or ``every_s`` since the last query (a store gone for good then
+    ends the view with its TimeoutError)."""
+    return w.seq < 0 or w.stale or time.monotonic() - last_snapshot >= every_s
 
 
 def watch(session: zenoh.Session, run: str, once: bool, refresh_s: float = 1.0) -> int:
@@ -223,8 +238,7 @@ def watch(session: zenoh.Session, run: str, once: bool, refresh_s: float = 1.0) 
     w = Watcher(session, run)
     if once:
         w.wait_for_stats()
-        with contextlib.suppress(TimeoutError):  # the history as of the stats, not 3 s before
-            w.snapshot(deadline_s=FINAL_SNAPSHOT_S)
+        w.final_snapshot()  # the history as of the stats, not 3 s before
         Console(width=WIDTH).print(w.render(w.online()))
         return 0
     if not sys.stdout.isatty():
@@ -233,15 +247,12 @@ def watch(session: zenoh.Session, run: str, once: bool, refresh_s: float = 1.0) 
         last_snapshot = time.monotonic()
         while True:
             time.sleep(refresh_s)
-            if w.seq < 0 or w.stale or time.monotonic() - last_snapshot > 5.0:
+            if _requery_due(w, last_snapshot, SNAPSHOT_EVERY_S):
                 w.snapshot()
                 last_snapshot = time.monotonic()
             live.update(w.render(w.online()))
             if w.stopped_reason:
-                # The final population; the view so far if the store has gone (it lingers at
-                # most 3 s for the run's processes to hear the stop).
-                with contextlib.suppress(TimeoutError):
-                    w.snapshot(deadline_s=FINAL_SNAPSHOT_S)
+                w.final_snapshot()
                 live.update(w.render(w.online()))
                 return 0
 
@@ -261,13 +272,12 @@ def _log(w: Watcher, refresh_s: float) -> int:
             sys.stdout.flush()
             last_line = time.monotonic()
         if w.stopped_reason:
-            with contextlib.suppress(TimeoutError):
-                w.snapshot(deadline_s=FINAL_SNAPSHOT_S)
+            w.final_snapshot()
             console.print(w.render(w.online()))
             return 0
         time.sleep(refresh_s)
-        # Queried every LOG_EVERY_S too, as the live view does: a store gone for good (killed)
-        # then ends the watch with its TimeoutError, where the log repeated its last line.
-        if w.seq < 0 or w.stale or time.monotonic() - last_snapshot >= LOG_EVERY_S:
+        # Queried every LOG_EVERY_S too, as the live view does: without it a store gone for
+        # good (killed) left the log repeating its last line.
+        if _requery_due(w, last_snapshot, LOG_EVERY_S):
             w.snapshot()
             last_snapshot = time.monotonic()
