@@ -122,7 +122,19 @@ class SqliteStore(MemoryStore):
     @staticmethod
     def read_agent_kinds(path: str | Path) -> set[str]:
         """The kinds of agent a recorded run has had (``baseline`` for the GA baseline's run)."""
-        return {k for (k,) in _rows(path, "SELECT kind FROM agents")}
+        return set(SqliteStore.read_agents(path).values())
+
+    @staticmethod
+    def read_agents(path: str | Path) -> dict[str, str]:
+        """Each agent a recorded run has had, and its kind."""
+        return dict(_rows(path, "SELECT agent, kind FROM agents"))
+
+    @staticmethod
+    def read_archive(path: str | Path) -> list[Member]:
+        """Every plan a recorded run has evaluated, in the order evaluated (its member: the
+        agent whose request made the evaluation, the objective, the targets dropped)."""
+        members = [Member.model_validate_json(m) for (m,) in _rows(path, "SELECT member FROM archive")]
+        return sorted(members, key=lambda m: m.eval_index)
 
     @classmethod
     def _load(cls, path: str | Path, config: RunConfig, now: float | None = None) -> SqliteStore:
