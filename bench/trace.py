@@ -11,8 +11,10 @@ w2 up to plans 5-15 min worse than the run's best.
 
 A row's state is ``F`` for a feasible plan, ``Dn`` with n targets dropped, ``E`` over the UGV's
 energy, ``X`` infeasible otherwise; ``*`` marks a new best of the run (feasible, lower than
-every feasible plan before it). Beside the report: its rows as JSON, and a picture (every
-evaluation's objective against its order, by agent kind, and the run's best so far).
+every feasible plan before it; the store's own history, in ``result.json``, counts only a best
+0.01 min better by its ranking, so it can list fewer). Beside the report: its rows as JSON, and
+a picture (every evaluation's objective against its order, by agent kind, and the run's best so
+far).
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from pydantic import ValidationError
 
 from bench.machine import add_out_argument, report_header, write_report
 from population_store.sqlite_store import SqliteStore, StoreFileError, check_store_path
@@ -54,9 +58,10 @@ def state(feasible: bool, dropped: int, over_mj: float) -> str:
 
 def trace(db: Path) -> list[Row]:
     """The run's evaluations in order, new bests marked."""
+    members = SqliteStore.read_archive(db)  # first: an agent is recorded before its first plan
     kinds = SqliteStore.read_agents(db)
     rows, best = [], math.inf
-    for m in SqliteStore.read_archive(db):
+    for m in members:
         new_best = m.feasible and m.objective_min < best
         best = m.objective_min if new_best else best
         rows.append(
@@ -149,20 +154,29 @@ def main(argv: list[str] | None = None) -> int:
     db = args.db / "store.sqlite" if args.db.is_dir() else args.db
     if not db.is_file():
         ap.error(f"{db}: no such file (a run's store.sqlite, or its --out folder)")
+    if args.last is not None and args.last < args.first:
+        ap.error(f"--to {args.last} is before --from {args.first}")
     try:
         check_store_path(db)
+        config = SqliteStore.read_config(db)
+        rows = trace(db)
     except StoreFileError as exc:
         ap.error(f"{exc.filename}: {exc.strerror}")
-    config = SqliteStore.read_config(db)
-    rows = trace(db)
+    except ValidationError as exc:  # a store of another version, or a damaged record
+        first = exc.errors()[0]["msg"]
+        ap.error(f"{db}: a record this version cannot read ({exc.error_count()} errors; the first: {first})")
     if config is None or not rows:
         ap.error(f"{db}: no evaluation recorded")
+    kinds = sorted({r.kind for r in rows})
+    if unknown := sorted(set(args.kind or []) - set(kinds)):
+        ap.error(f"--kind {', '.join(unknown)}: no such agent in this run (its kinds: {', '.join(kinds)})")
     shown = chosen(rows, args.kind, args.first, args.last)
+    feasible = [r.objective_min for r in rows if r.state == "F"]
     run = f"run {config.run} ({config.scenario.get('name', '?')})"
     lines = report_header(f"Every evaluation of {run}", "bench.trace", argv)
     lines += [
-        f"- {len(rows)} evaluations, {len(shown)} listed; the run's best "
-        f"{min((r.objective_min for r in rows if r.state == 'F'), default=math.nan):.2f} min",
+        f"- {len(rows)} evaluations, {len(shown)} listed; "
+        + (f"the run's best {min(feasible):.2f} min" if feasible else "no feasible plan"),
         "- state: F feasible, Dn n targets dropped, E over the UGV's energy, X infeasible otherwise; "
         "* a new best of the run",
         "",

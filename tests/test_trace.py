@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.trace import main, trace
+from bench.trace import main, state, trace
 from population_store.protocol import RunConfig
 from population_store.sqlite_store import SqliteStore
 
@@ -64,6 +64,32 @@ def test_the_trace_report_lists_a_kind_and_sums_up_every_kind(tmp_path: Path) ->
     assert "| sweep | 3 | 67% | 1 | 0.39 (evaluation 5) |" in text
     assert len(json.loads(out.with_suffix(".json").read_text())) == len(ASKED)  # every row, not the listed
     assert out.with_suffix(".png").stat().st_size > 0
+
+
+def test_a_plans_state_says_why_it_is_infeasible() -> None:
+    assert [state(True, 0, 0.0), state(False, 2, 0.0), state(False, 0, 0.4), state(False, 0, 0.0)] == [
+        "F",
+        "D2",
+        "E",
+        "X",
+    ]
+    assert state(False, 3, 0.4) == "E"  # over the energy: never solved, whatever it dropped
+
+
+def test_the_trace_lists_to_an_evaluation_and_refuses_a_kind_the_run_has_not(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    _recorded(tmp_path / "store.sqlite")
+    out = tmp_path / "trace.md"
+    assert main([str(tmp_path / "store.sqlite"), "--to", "2", "--out", str(out)]) == 0
+    assert [line.split(" | ")[0] for line in out.read_text().splitlines() if "@" in line] == ["| 1", "| 2"]
+    for args, says in [
+        (["--kind", "compass"], "--kind compass: no such agent in this run (its kinds: ga, sweep)"),
+        (["--from", "4", "--to", "2"], "--to 2 is before --from 4"),
+    ]:
+        with pytest.raises(SystemExit) as exc:
+            main([str(tmp_path / "store.sqlite"), *args, "--out", str(tmp_path / "t.md")])
+        assert exc.value.code == 2 and says in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(
