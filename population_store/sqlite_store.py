@@ -104,8 +104,14 @@ class SqliteStore(MemoryStore):
 
     @staticmethod
     def read_config(path: str | Path) -> RunConfig | None:
+        """The run's recorded settings; a run recorded before ``patient_kinds`` existed counted
+        every evaluation toward convergence, and resumed it goes on doing so."""
         rows = _rows(path, "SELECT v FROM meta WHERE k = 'config'")
-        return RunConfig.model_validate_json(rows[0][0]) if rows else None
+        if not rows:
+            return None
+        recorded = json.loads(rows[0][0])
+        recorded.setdefault("patient_kinds", [])
+        return RunConfig.model_validate(recorded)
 
     @staticmethod
     def read_stop_reason(path: str | Path) -> str | None:
@@ -190,6 +196,10 @@ class SqliteStore(MemoryStore):
         for agent, kind, asked, imp in self.db.execute("SELECT agent, kind, asked, improvements FROM agents"):
             self.agents[agent] = AgentStats(kind, asked, imp)
         self.history = [json.loads(e) for (e,) in self.db.execute("SELECT entry FROM history ORDER BY i")]
+        for m in sorted(self.archive.values(), key=lambda m: m.eval_index):  # the rounds' count, again
+            self.counted += self._counts(m)
+            if m.eval_index <= self.last_improvement_eval:
+                self.counted_at_improvement = self.counted
         return self
 
     def close(self) -> None:

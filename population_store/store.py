@@ -16,7 +16,9 @@ Rules (both backends keep them):
   store never removes a member by itself: only ``remove`` (the destroyer's) does.
 - The persistent backend commits before a method returns, so an acknowledged
   result survives a crash; reopened on the same database, it resumes the run.
-- Convergence: a round is ``population_size`` completed evaluations; the run stops
+- Convergence: a round is ``population_size`` completed evaluations (first asked by an
+  agent of a kind not in ``patient_kinds``; PATIENCE_BOUND times as many of all evaluations
+  also stop it); the run stops
   after ``rounds`` rounds in which no depot's best feasible objective improved by more
   than 0.01 min, or at the evaluation or time limit (minutes on the store's clock, which
   counts the time a store served the run: a pause or a store's outage is not counted).
@@ -40,6 +42,9 @@ from population_store.ranking import (
     sort_members,
 )
 
+PATIENCE_BOUND = 5  # rounds of every evaluation, per round of the counted ones, that end a run too:
+# a team of patient agents alone would otherwise never converge; a backstop, far from what runs
+# reach (dev seeds 100-104 of scenario 2: at most 447 evaluations after the last new best)
 CLOCK_SAVE_S = 1.0  # the store's clock is saved at least this often while it runs (check_stop)
 
 
@@ -102,6 +107,8 @@ class MemoryStore:
         self.history: list[dict] = []
         self.best_key: str | None = None
         self.last_improvement_eval = 0  # the last evaluation that improved a depot's best
+        self.counted = 0  # the evaluations that fill convergence rounds (``patient_kinds``)
+        self.counted_at_improvement = 0  # ``counted`` at the last improvement
         self.depot_best: dict[float, float] = {}  # depot -> its best feasible objective
         self.seq = 0
         self.next_job_id = 1
@@ -251,8 +258,10 @@ class MemoryStore:
         self.evaluations[key] = evaluation
         self.population.add(key)
         self.job_of_key.pop(key, None)
+        self.counted += self._counts(member)
         if record_depot_best(member, self.depot_best):
             self.last_improvement_eval = self.evaluated
+            self.counted_at_improvement = self.counted
         # The best follows the ranking (0.01 min steps, then the tie-break), so the result's best
         # is the sorted population's first; progress is a new best more than IMPROVEMENT_MIN
         # better than the last recorded progress.
@@ -279,6 +288,11 @@ class MemoryStore:
         self._save_meta()
         self._commit()
         return Completion(True, False, member, tuple(sorted(job.waiters)), new_best)
+
+    def _counts(self, member: Member) -> int:
+        """1 if ``member``'s evaluation fills a convergence round, 0 if its agent is patient."""
+        stats = self.agents.get(member.agent)
+        return int(stats is None or stats.kind not in self.config.patient_kinds)
 
     def _ranks_before_best(self, member: Member) -> bool:
         return member_rank(member) < member_rank(self.best())
@@ -311,15 +325,23 @@ class MemoryStore:
                 self.stop("max_evals reached")
             elif c.max_minutes is not None and self.elapsed(now) >= c.max_minutes * 60:
                 self.stop(f"max_minutes reached ({c.max_minutes:g} min)")
-            elif (
-                best is not None
-                and best.feasible
-                and self.evaluated - self.last_improvement_eval >= c.rounds * c.population_size
-            ):
-                self.stop(
-                    f"converged: no improvement in {c.rounds} rounds of {c.population_size} evaluations"
-                )
+            elif best is not None and best.feasible and (why := self._converged()):
+                self.stop(f"converged: no improvement in {why}")
         return self.stop_reason
+
+    def _converged(self) -> str | None:
+        """The rounds without improvement that end the run, said as its stop reason (None
+        while there are fewer): ``rounds`` of the evaluations the patient kinds did not ask,
+        or PATIENCE_BOUND times as many of all of them."""
+        c, n = self.config, self.config.population_size
+        if self.counted - self.counted_at_improvement >= c.rounds * n:
+            uncounted = "/".join(c.patient_kinds)
+            return f"{c.rounds} rounds of {n} evaluations" + (
+                f" (not counting the {uncounted} agents')" if uncounted else ""
+            )
+        if self.evaluated - self.last_improvement_eval >= PATIENCE_BOUND * c.rounds * n:
+            return f"{PATIENCE_BOUND * c.rounds} rounds of {n} evaluations (every agent's)"
+        return None
 
     def stop(self, reason: str) -> None:
         if self.stop_reason is None:

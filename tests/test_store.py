@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import json
+import sqlite3
 from pathlib import Path
 
 import pytest
 
 from population_store.protocol import RunConfig
 from population_store.sqlite_store import SqliteStore
-from population_store.store import MemoryStore
+from population_store.store import PATIENCE_BOUND, MemoryStore
 
 
 def _config(**kw) -> RunConfig:
@@ -99,9 +101,15 @@ def test_stray_results_are_refused(make) -> None:
 
 
 def _evaluate(
-    s: MemoryStore, key: str, obj: float, feasible: bool = True, t: float = 1.0, depot: float = 1.0
+    s: MemoryStore,
+    key: str,
+    obj: float,
+    feasible: bool = True,
+    t: float = 1.0,
+    depot: float = 1.0,
+    kind: str = "ga",
 ) -> None:
-    s.submit("ga-1", "ga", [(key, [0.0] * 6 + [depot])])
+    s.submit(f"{kind}-1", kind, [(key, [0.0] * 6 + [depot])])
     j = s.lease("w", now=t)
     s.complete(j.job_id, key, _ev(key, obj, feasible, dropped=0 if feasible else 2, depot=depot), now=t)
 
@@ -173,6 +181,108 @@ def test_convergence_after_rounds_without_improvement(make) -> None:
     _evaluate(s, "x9", 9.0)
     assert s.check_stop(now=1.0).startswith("converged")
     assert s.lease("w", now=2.0) is None
+
+
+def test_the_sweeps_evaluations_do_not_fill_the_convergence_rounds(make) -> None:
+    """A sweep's passes are not cut off by the rounds their own evaluations fill: only the
+    other agents' evaluations count, and an improvement the sweep finds restarts the count."""
+    s = make(n=2, rounds=2)
+    _evaluate(s, "a", 5.0)
+    for i in range(10):
+        _evaluate(s, f"sweep{i}", 30.0, kind="sweep")
+        assert s.check_stop(now=1.0) is None, i
+    for i in range(3):
+        _evaluate(s, f"x{i}", 6.0 + i)
+        assert s.check_stop(now=1.0) is None
+    _evaluate(s, "found", 4.0, kind="sweep")  # progress, whoever finds it
+    for i in range(3):
+        _evaluate(s, f"y{i}", 6.0 + i)
+        assert s.check_stop(now=1.0) is None
+    _evaluate(s, "y9", 9.0)
+    assert s.check_stop(now=1.0) == (
+        "converged: no improvement in 2 rounds of 2 evaluations (not counting the sweep agents')"
+    )
+
+
+def test_with_no_patient_kind_every_evaluation_fills_the_rounds(make) -> None:
+    s = make(n=2, rounds=2, patient_kinds=[])
+    _evaluate(s, "a", 5.0)
+    for i in range(3):
+        _evaluate(s, f"sweep{i}", 30.0, kind="sweep")
+        assert s.check_stop(now=1.0) is None
+    _evaluate(s, "sweep9", 30.0, kind="sweep")
+    assert s.check_stop(now=1.0) == "converged: no improvement in 2 rounds of 2 evaluations"
+
+
+def test_a_plan_counts_as_its_first_askers(make) -> None:
+    """A plan the sweep asked first and the GA joined is the sweep's evaluation, and the
+    other way round the GA's (as the member records its agent)."""
+    s = make(n=2, rounds=2)
+    _evaluate(s, "a", 5.0)
+    s.submit("sweep-1", "sweep", [("p", [0.0] * 6 + [1.0])])
+    s.submit("ga-1", "ga", [("p", [0.0] * 6 + [1.0])])
+    s.submit("ga-1", "ga", [("q", [0.0] * 6 + [1.0])])
+    s.submit("sweep-1", "sweep", [("q", [0.0] * 6 + [1.0])])
+    for _ in range(2):
+        job = s.lease("w", now=1.0)
+        s.complete(job.job_id, job.key, _ev(job.key, 30.0), now=1.0)
+    assert {k: s.archive[k].agent for k in "pq"} == {"p": "sweep-1", "q": "ga-1"}
+    assert s.counted - s.counted_at_improvement == 1  # q's, not p's
+
+
+def test_patient_agents_alone_still_end_a_run(make) -> None:
+    """A team of sweep agents alone converges too, after PATIENCE_BOUND times the rounds."""
+    s = make(n=2, rounds=2)
+    _evaluate(s, "a", 5.0, kind="sweep")
+    for i in range(PATIENCE_BOUND * 4 - 1):
+        _evaluate(s, f"sweep{i}", 30.0, kind="sweep")
+        assert s.check_stop(now=1.0) is None, i
+    _evaluate(s, "sweep-last", 30.0, kind="sweep")
+    assert s.check_stop(now=1.0) == (
+        f"converged: no improvement in {PATIENCE_BOUND * 2} rounds of 2 evaluations (every agent's)"
+    )
+
+
+def test_the_uncounted_evaluations_stay_uncounted_after_a_reopen(tmp_path: Path) -> None:
+    db = tmp_path / "s.db"
+    s = SqliteStore(db, _config(n=2, rounds=2), now=0.0)
+    _evaluate(s, "a", 5.0)
+    _evaluate(s, "x0", 6.0)
+    for i in range(5):
+        _evaluate(s, f"sweep{i}", 30.0, kind="sweep")
+    _evaluate(s, "found", 4.0, kind="sweep")  # the last progress, the sweep's, among its own
+    _evaluate(s, "sweep9", 30.0, kind="sweep")
+    _evaluate(s, "x1", 6.0)
+    live = (s.counted, s.counted_at_improvement)
+    s.close()
+    s = SqliteStore.create_or_open(db, _config(n=2, rounds=2))
+    assert (s.counted, s.counted_at_improvement) == live == (3, 2)  # a, x0, x1; at "found": a, x0
+    _evaluate(s, "x2", 6.0)
+    _evaluate(s, "x3", 6.0)
+    assert s.check_stop(now=1.0) is None  # three of the four a convergence needs
+    _evaluate(s, "x4", 6.0)
+    assert s.check_stop(now=1.0).startswith("converged")
+
+
+def test_a_run_recorded_before_patient_kinds_counts_every_evaluation_on_resume(tmp_path: Path) -> None:
+    """Its recorded settings win: it converged counting the sweep's evaluations, and goes on."""
+    db = tmp_path / "s.db"
+    s = SqliteStore(db, _config(n=2, rounds=2), now=0.0)
+    _evaluate(s, "a", 5.0)
+    s.close()
+    con = sqlite3.connect(db)
+    (raw,) = con.execute("SELECT v FROM meta WHERE k = 'config'").fetchone()
+    old = {k: v for k, v in json.loads(raw).items() if k != "patient_kinds"}
+    con.execute("UPDATE meta SET v = ? WHERE k = 'config'", (json.dumps(old),))
+    con.commit()
+    con.close()
+    s = SqliteStore.create_or_open(db, None)
+    assert s.config.patient_kinds == []
+    for i in range(3):
+        _evaluate(s, f"sweep{i}", 30.0, kind="sweep")
+        assert s.check_stop(now=1.0) is None
+    _evaluate(s, "sweep9", 30.0, kind="sweep")
+    assert s.check_stop(now=1.0) == "converged: no improvement in 2 rounds of 2 evaluations"
 
 
 def test_a_depot_best_improving_counts_as_progress_and_survives_a_reopen(tmp_path: Path) -> None:

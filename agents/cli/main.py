@@ -257,7 +257,10 @@ def store_cmd(
     config: ConfigOpt = None,
     scenario: Annotated[str, typer.Option(help="for a new run")] = "scenario1",
     population_size: Annotated[int, typer.Option(help="for a new run")] = 30,
-    rounds: Annotated[int, typer.Option(help="rounds without improvement before stopping")] = 5,
+    rounds: Annotated[
+        int,
+        typer.Option(help="rounds without improvement before stopping (the sweep's evaluations not counted)"),
+    ] = 5,
     max_evals: MaxEvalsOpt = None,
     max_minutes: MaxMinutesOpt = None,
     seed: SeedOpt = 0,
@@ -360,7 +363,9 @@ def run_cmd(
     time_limit: TimeLimitOpt = None,
     budget: BudgetOpt = None,
     population_size: Annotated[int, typer.Option(help="the shared pool's size (the paper's 30)")] = 30,
-    rounds: Annotated[int, typer.Option(help="rounds of n evaluations without improvement")] = 5,
+    rounds: Annotated[
+        int, typer.Option(help="rounds of n evaluations without improvement (the sweep's not counted)")
+    ] = 5,
     out: Annotated[Path, typer.Option(help="where result.json and store.sqlite go")] = Path("out"),
     listen: RouterOpt = None,
     run: Annotated[

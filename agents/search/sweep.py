@@ -79,6 +79,15 @@ scenario 2 converged on the plateau (22.96, 23.57): in the second, its third sto
 two positions short of the basin when the run stopped, having bisected w2 at each position
 feasible down to 2 (19, 10, 5, 3, 2: five evaluations where one does).
 
+The run's convergence does not count the sweep's evaluations (``RunConfig.patient_kinds``): with
+them counted, runs converged in the middle of a sweep, on the plateau (scenario 2's dev seed 104,
+23.57, and comparison seed 1, 23.53, in both of its runs of 2026-12-20, at evaluation 600, not
+in the one of 2026-12-17). Asynchronous runs, dev seeds 100-104, against the code before the
+same day (``bench/results/scenario2_seeds100-104_patient/``, and
+``sweep_variants_scenario2_seeds100-104.md`` for the code before): scenario 2's evaluations to
+the best-found target 222/267/270/342/847 against 226/263/318/309/never, seed 104 in the basin
+after the point where it had stopped; the other four within the spread of two runs.
+
 A stalled run with a depot that has no feasible plan scouts that depot first (``scout``): both
 stops on a grid, the waits at their longest within the UGV's energy, until a row of the grid has
 a feasible plan, which the dial then takes down. On scenario 1 depot 3's only feasible plans are
