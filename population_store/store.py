@@ -43,8 +43,9 @@ from population_store.ranking import (
 )
 
 PATIENCE_BOUND = 5  # rounds of every evaluation, per round of the counted ones, that end a run too:
-# a team of patient agents alone would otherwise never converge; a backstop, far from what runs
-# reach (dev seeds 100-104 of scenario 2: at most 447 evaluations after the last new best)
+# a team of patient agents alone would otherwise never converge. Not measured in a comparison:
+# there two scenario 3 runs went 790 and 800 evaluations past their last new best (the others at
+# most 527), so it would have ended those sooner, after their final best
 CLOCK_SAVE_S = 1.0  # the store's clock is saved at least this often while it runs (check_stop)
 
 
