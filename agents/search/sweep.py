@@ -100,7 +100,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Callable, Generator
+from collections.abc import Callable
 
 import numpy as np
 
@@ -116,9 +116,6 @@ W = {0: 2, 1: 3}  # road coordinates: stop i's own wait
 DIAL_TOGETHER = 2  # waits a round of a dial, side by side (two workers' worth)
 SCOUT_KM = 0.6  # a scout's grid: its points at most this far apart along either stop
 SCOUT_MAX = 16  # and at most this many along one (a long section gets a coarser grid)
-
-
-Rounds = Generator[list[list[float]], list[Member | None], Member | None]
 
 
 class _Stopped(Exception):
@@ -326,15 +323,15 @@ class StopSweepImprover:
         at each: the best feasible plan found (None if none)."""
         lo, hi = ctx.space.road_bounds()
         grid, self.grids[stop] = self.grids[stop], self.grids[stop] + 1
-        searches = []
+        found = []
         for s in self.positions(lo[stop], hi[stop], grid):
             if abs(s - base[stop]) < 0.5 * (hi[stop] - lo[stop]) / POSITIONS:
                 continue  # the base's own neighbourhood: the local searches' part
             r = base.copy()
             r[stop] = s
-            searches.append(self.least_wait_rounds(r, W[stop], ctx))
-        ctx.priority = 1 if self.stalled(ctx.population(), ctx.capacity) else 0
-        return least_objective([m for m in side_by_side(searches, ctx) if m is not None])
+            if (m := self.least_wait(r, W[stop], ctx)) is not None:
+                found.append(m)
+        return least_objective(found)
 
     def least_wait(
         self,
@@ -352,32 +349,17 @@ class StopSweepImprover:
         1 is a bisection). A sweep's plans are not swept again. ``gives_way``, asked after each
         round, ends it (``_GivesWay``) when true. With ``guess``, the round after the first
         feasible wait asks where its gap would close (``closing``) instead of a cut."""
-        search = self.least_wait_rounds(r, gene, ctx, sweeping, together, gives_way, guess)
-        return side_by_side([search], ctx)[0]
-
-    def least_wait_rounds(
-        self,
-        r: np.ndarray,
-        gene: int,
-        ctx: Context,
-        sweeping: bool = True,
-        together: int = 1,
-        gives_way: Callable[[], bool] | None = None,
-        guess: bool = True,
-    ) -> Rounds:
-        """``least_wait`` as its rounds: yields each round's plans, is sent their evaluations,
-        returns its result (``side_by_side`` runs several as one batch a round)."""
         lo, hi = ctx.space.road_bounds()
         w_lo, w_hi = round(lo[gene]), round(hi[gene])
 
         found: list[Member] = []
         gaps: dict[int, float] = {}  # the objective of each feasible wait evaluated
 
-        def feasible(ws: list[int]) -> Generator[list[list[float]], list[Member | None], list[bool]]:
+        def feasible(ws: list[int]) -> list[bool]:
             plans = [with_wait(r, gene, w, ctx) for w in ws]
             within = [ctx.space.over_energy_mj(p) == 0 for p in plans]
             asked = [p for p, ok in zip(plans, within, strict=True) if ok]
-            results = iter((yield asked) if asked else [])
+            results = iter(ctx.evaluate(asked) if asked else [])
             out = []
             for w, ok in zip(ws, within, strict=True):
                 m = next(results) if ok else None
@@ -394,11 +376,9 @@ class StopSweepImprover:
             return out
 
         w0 = min(max(round(r[gene]), w_lo), w_hi)
-        if (yield from feasible([w0]))[0]:  # w_lo - 1 known infeasible (virtual), w0 known feasible
+        if feasible([w0])[0]:  # w_lo - 1 known infeasible (virtual), w0 known feasible
             below, above = w_lo - 1, w0
-        elif (top := self.longest_within_energy(r, gene, w0, w_hi, ctx)) > w0 and (
-            yield from feasible([top])
-        )[0]:
+        elif (top := self.longest_within_energy(r, gene, w0, w_hi, ctx)) > w0 and feasible([top])[0]:
             below, above = w0, top
         else:
             return least_objective(found)
@@ -407,7 +387,7 @@ class StopSweepImprover:
             ws = closing(below, above, gaps[above], together) if first_round else []
             first_round = False
             ws = ws or cuts(below, above, together + 1)
-            below, above = narrowed(below, above, ws, (yield from feasible(ws)))
+            below, above = narrowed(below, above, ws, feasible(ws))
         return least_objective(found)
 
     @staticmethod
@@ -445,31 +425,6 @@ def narrowed(below: int, above: int, ws: list[int], oks: list[bool]) -> tuple[in
     above = min([w for w, ok in zip(ws, oks, strict=True) if ok], default=above)
     below = max([w for w, ok in zip(ws, oks, strict=True) if not ok and w < above], default=below)
     return below, above
-
-
-def side_by_side(searches: list[Rounds], ctx: Context) -> list[Member | None]:
-    """Run searches (``least_wait_rounds``) together, every search's plans of a round asked as
-    one batch, until each has returned: their results, in order. Why: a search asks one wait a
-    round and waits for it, so a pass's positions one after another had one job queued at a
-    time; side by side they keep both workers busy when the sweep's jobs go first."""
-    results: list[Member | None] = [None] * len(searches)
-    asks: dict[int, list[list[float]]] = {}
-    for i, s in enumerate(searches):
-        try:
-            asks[i] = next(s)
-        except StopIteration as done:
-            results[i] = done.value
-    while asks:
-        order = list(asks)
-        evaluated = iter(ctx.evaluate([p for i in order for p in asks[i]]))
-        answers = {i: [next(evaluated) for _ in asks[i]] for i in order}
-        asks = {}
-        for i in order:
-            try:
-                asks[i] = searches[i].send(answers[i])
-            except StopIteration as done:
-                results[i] = done.value
-    return results
 
 
 def least_objective(members: list[Member]) -> Member | None:
