@@ -71,6 +71,8 @@ def process_specs(team: TeamFile) -> list[Supervised]:
             str(r.population_size),
             "--rounds",
             str(r.rounds),
+            "--patient-kinds",
+            ",".join(r.patient_kinds) or "none",
             "--seed",
             str(r.seed),
         ]

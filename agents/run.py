@@ -31,6 +31,23 @@ from population_store.sqlite_store import SqliteStore
 log = logging.getLogger("ateams.run")
 
 AGENT_KINDS = ("constructor", "ga", "nm", "compass", "sweep", "destroyer")
+PATIENT_DEFAULT = "sweep"  # RunConfig.patient_kinds' default, as the CLI and team files write it
+
+
+def parse_patient_kinds(text: str) -> list[str]:
+    """``"sweep,nm"`` as RunConfig.patient_kinds (``""`` or ``"none"``: every evaluation counts).
+    A kind that is not an agent's is an error, not a kind no evaluation will ever have."""
+    kinds = [k.strip() for k in text.split(",") if k.strip()]
+    if kinds == ["none"]:
+        return []
+    if unknown := [k for k in kinds if k not in AGENT_KINDS]:
+        raise ValueError(
+            f"unknown agent kind {unknown[0]!r} in patient kinds: use some of {', '.join(AGENT_KINDS)} "
+            "(comma-separated), or none"
+        )
+    return list(dict.fromkeys(kinds))
+
+
 ROUTER_WAIT_S = 20.0  # how long the team waits for its router to listen (or $ATEAMS_CONNECT_S if longer)
 
 

@@ -74,11 +74,19 @@ class RunSection(_Section):
     scenario: str = "scenario1"
     population_size: int = Field(30, ge=2)
     rounds: int = Field(5, ge=1)
+    patient_kinds: list[str] = ["sweep"]  # agent kinds whose evaluations do not fill the rounds
     max_evals: int | None = Field(None, ge=1)
     max_minutes: float | None = Field(None, gt=0)
     seed: int = Field(0, ge=0)
     time_limit: float | None = Field(None, gt=0)
     budget: int | None = Field(None, ge=1)
+
+    @field_validator("patient_kinds")
+    @classmethod
+    def _patient_kinds(cls, v: list[str]) -> list[str]:
+        from agents.run import parse_patient_kinds
+
+        return parse_patient_kinds(",".join(v))
 
 
 class AgentsSection(_Section):

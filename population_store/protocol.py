@@ -88,8 +88,9 @@ class RunConfig(Message):
     works through a member pass by pass, and counted it ended runs in the middle of a pass
     (scenario 2, dev seed 104 and comparison seed 1: converged on the plateau, 23.57 and 23.53).
     The other agents' evaluations end the run; PATIENCE_BOUND times the rounds of every
-    evaluation end it too (a team of patient agents alone). Set in the run's settings (the Python
-    API); [] counts every evaluation, as runs recorded before it did."""
+    evaluation end it too (a team of patient agents alone). ``--patient-kinds`` of ``ateams run``
+    and ``ateams store``, ``patient_kinds`` of a team file; [] counts every evaluation, as runs
+    recorded before it did."""
     max_evals: int | None = Field(None, ge=1)
     max_minutes: float | None = Field(None, gt=0)
     seed: int = Field(0, ge=0)

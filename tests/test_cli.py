@@ -81,6 +81,8 @@ def test_bad_input_one_line_exit_2(args: list[str], needle: str) -> None:
         (["agent", "ga", "--run", "x", "--seed", "-1"], "'--seed'"),
         (["store", "--db", "/nonexistent/never.db", "--run", "x", "--connect", "bogus"], "endpoint 'bogus'"),
         (["run", "--population-size", "0"], "population_size: Input should be greater than or equal to 2"),
+        (["run", "--patient-kinds", "sweep,swep"], "unknown agent kind 'swep' in patient kinds"),
+        (["store", "--db", "x.db", "--run", "x", "--patient-kinds", "gaa"], "unknown agent kind 'gaa'"),
         (["run", "--listen", "garbage", "--out", "/nonexistent/never"], "endpoint 'garbage'"),
     ],
 )
@@ -91,6 +93,36 @@ def test_bad_run_settings_are_refused_before_anything_starts(args: list[str], ne
     assert r.returncode == 2 and "Traceback" not in r.stderr
     (line,) = r.stderr.strip().splitlines()  # one line, not a framed box
     assert line.startswith("ateams: error: ") and needle in line
+
+
+def test_patient_kinds_reach_the_runs_settings_and_its_stop_reason(tmp_path: Path) -> None:
+    """--patient-kinds none counts every evaluation toward convergence: recorded in the run's
+    settings, and the stop reason names no uncounted kind; by default the sweep's are not
+    counted."""
+    from population_store.sqlite_store import SqliteStore
+
+    common = ["run", "--lockstep", "--scenario", "scenario3", "--budget", "5", "--population-size", "4"]
+    r = run(
+        *common,
+        "--rounds",
+        "1",
+        "--patient-kinds",
+        "none",
+        "--max-evals",
+        "300",
+        "--out",
+        str(tmp_path / "a"),
+    )
+    assert r.returncode == 0, r.stderr
+    assert SqliteStore.read_config(tmp_path / "a" / "store.sqlite").patient_kinds == []
+    reason = json.loads((tmp_path / "a" / "result.json").read_text())["stop_reason"]
+    assert (
+        reason.startswith("converged: no improvement in 1 rounds of 4 evaluations")
+        and "counting" not in reason
+    )
+    r = run(*common, "--max-evals", "2", "--out", str(tmp_path / "b"))
+    assert r.returncode == 0, r.stderr
+    assert SqliteStore.read_config(tmp_path / "b" / "store.sqlite").patient_kinds == ["sweep"]
 
 
 def test_an_output_that_cannot_be_written_is_one_line() -> None:

@@ -265,6 +265,20 @@ sys.exit(code)
     return r.returncode, r.stdout + r.stderr, float(r.stdout.split("took ")[1].split()[0])
 
 
+@pytest.mark.parametrize(("kinds", "flag"), [(None, "sweep"), (["nm", "sweep"], "nm,sweep"), ([], "none")])
+def test_a_team_files_patient_kinds_reach_its_stores_command(kinds: list[str] | None, flag: str) -> None:
+    """The store is the process that counts the rounds: it is started with the file's
+    patient_kinds (``[]`` counts every evaluation, said ``none`` on its command line)."""
+    from agents.launch import process_specs
+    from agents.teamfile import TeamFile
+
+    run = {"id": "x"} | ({} if kinds is None else {"patient_kinds": kinds})
+    team = TeamFile.model_validate({"store": {"db": "x.sqlite"}, "run": run})
+    (store,) = [s for s in process_specs(team) if s.name == "store"]
+    i = store.args.index("--patient-kinds")
+    assert store.args[i + 1] == flag
+
+
 def test_the_launcher_does_not_restart_a_process_once_the_store_has_finished() -> None:
     """The store exits 0 when the run has stopped; a process that failed before that and waits
     out its back-off, or fails after it, is not started again against no store: the launcher
@@ -334,6 +348,7 @@ def test_a_store_with_bad_input_stops_the_launcher_and_is_no_finished_run() -> N
             '[run]\nid = "x"\nmax_eval = 3\n',
             "unknown key [run] max_eval: did you mean max_evals? the keys are id, ",
         ),
+        ('[run]\nid = "x"\npatient_kinds = ["swep"]\n', "unknown agent kind 'swep' in patient kinds"),
         (
             'worker = 2\n[run]\nid = "x"\n',
             "unknown key worker: did you mean workers? the keys are bus, router,",

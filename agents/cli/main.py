@@ -172,6 +172,26 @@ def _run_id(value: str | None) -> str | None:
 
 
 RunOpt = Annotated[str, typer.Option("--run", help="the run id to join", callback=_run_id)]
+
+
+def _patient(value: str) -> str:
+    from agents.run import parse_patient_kinds
+
+    try:
+        parse_patient_kinds(value)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
+    return value
+
+
+PatientOpt = Annotated[
+    str,
+    typer.Option(
+        help="agent kinds whose evaluations do not fill the rounds, comma-separated, or none "
+        "(every evaluation counts); five times the rounds of every evaluation end the run too",
+        callback=_patient,
+    ),
+]
 # Options that several commands share, declared once.
 ScenarioOpt = Annotated[str, typer.Option(help="a built-in name or a .toml/.json file")]
 WorkersOpt = Annotated[int, typer.Option(min=1, help="evaluation workers (default: cores)")]
@@ -238,13 +258,20 @@ def router_cmd(
 
 
 def _run_config(
-    run: str, scenario: str, time_limit: float | None, budget: int | None, **settings: Any
+    run: str,
+    scenario: str,
+    time_limit: float | None,
+    budget: int | None,
+    patient_kinds: str,
+    **settings: Any,
 ) -> RunConfig:
-    """agents.run.run_config, with the CLI's --time-limit/--budget rule and one-line errors."""
-    from agents.run import run_config
+    """agents.run.run_config, with the CLI's --time-limit/--budget rule, --patient-kinds parsed,
+    and one-line errors."""
+    from agents.run import parse_patient_kinds, run_config
 
     solver = solver_settings(load_scenario(scenario).solver, time_limit, budget, None, None)
-    return run_config(run, scenario, solver.model_dump(), **settings)
+    kinds = parse_patient_kinds(patient_kinds)
+    return run_config(run, scenario, solver.model_dump(), patient_kinds=kinds, **settings)
 
 
 @app.command("store")
@@ -259,8 +286,11 @@ def store_cmd(
     population_size: Annotated[int, typer.Option(help="for a new run")] = 30,
     rounds: Annotated[
         int,
-        typer.Option(help="rounds without improvement before stopping (the sweep's evaluations not counted)"),
+        typer.Option(
+            help="rounds without improvement before stopping (the --patient-kinds' evaluations not counted)"
+        ),
     ] = 5,
+    patient_kinds: PatientOpt = "sweep",
     max_evals: MaxEvalsOpt = None,
     max_minutes: MaxMinutesOpt = None,
     seed: SeedOpt = 0,
@@ -287,6 +317,7 @@ def store_cmd(
         scenario,
         time_limit,
         budget,
+        patient_kinds,
         population_size=population_size,
         rounds=rounds,
         max_evals=max_evals,
@@ -347,6 +378,7 @@ _RUN_SETTINGS = (
     "budget",
     "population_size",
     "rounds",
+    "patient_kinds",
     "run",
 )
 
@@ -364,8 +396,10 @@ def run_cmd(
     budget: BudgetOpt = None,
     population_size: Annotated[int, typer.Option(help="the shared pool's size (the paper's 30)")] = 30,
     rounds: Annotated[
-        int, typer.Option(help="rounds of n evaluations without improvement (the sweep's not counted)")
+        int,
+        typer.Option(help="rounds of n evaluations without improvement (the --patient-kinds' not counted)"),
     ] = 5,
+    patient_kinds: PatientOpt = "sweep",
     out: Annotated[Path, typer.Option(help="where result.json and store.sqlite go")] = Path("out"),
     listen: RouterOpt = None,
     run: Annotated[
@@ -429,6 +463,7 @@ def run_cmd(
             scenario,
             time_limit,
             budget,
+            patient_kinds,
             population_size=population_size,
             rounds=rounds,
             max_evals=max_evals,
@@ -538,6 +573,7 @@ def baseline_cmd(
         scenario,
         time_limit,
         budget,
+        "none",  # the GA's generations end it
         population_size=population_size,
         rounds=10**6,
         max_minutes=max_minutes,
