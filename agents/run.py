@@ -31,19 +31,28 @@ from population_store.sqlite_store import SqliteStore
 log = logging.getLogger("ateams.run")
 
 AGENT_KINDS = ("constructor", "ga", "nm", "compass", "sweep", "destroyer")
-PATIENT_DEFAULT = "sweep"  # RunConfig.patient_kinds' default, as the CLI and team files write it
 
 
 def parse_patient_kinds(text: str) -> list[str]:
-    """``"sweep,nm"`` as RunConfig.patient_kinds (``""`` or ``"none"``: every evaluation counts).
-    A kind that is not an agent's is an error, not a kind no evaluation will ever have."""
-    kinds = [k.strip() for k in text.split(",") if k.strip()]
+    """``"sweep,nm"`` as RunConfig.patient_kinds, ``"none"`` as [] (every evaluation counts).
+    An empty value is refused, not read as none (an unset shell variable would switch the
+    default off unnoticed), and so is a kind that is not an agent's."""
+    kinds = [k.strip() for k in text.split(",")]
     if kinds == ["none"]:
         return []
+    if "none" in kinds or "" in kinds:
+        raise ValueError(
+            f"patient kinds {text!r}: give agent kinds, comma-separated, or none alone (every "
+            "evaluation counts)"
+        )
+    return check_patient_kinds(kinds)
+
+
+def check_patient_kinds(kinds: list[str]) -> list[str]:
+    """``kinds`` if each is an agent's kind (once each, in order), else a ValueError naming it."""
     if unknown := [k for k in kinds if k not in AGENT_KINDS]:
         raise ValueError(
-            f"unknown agent kind {unknown[0]!r} in patient kinds: use some of {', '.join(AGENT_KINDS)} "
-            "(comma-separated), or none"
+            f"unknown agent kind {unknown[0]!r} in patient kinds: use some of {', '.join(AGENT_KINDS)}"
         )
     return list(dict.fromkeys(kinds))
 

@@ -84,9 +84,12 @@ class RunSection(_Section):
     @field_validator("patient_kinds")
     @classmethod
     def _patient_kinds(cls, v: list[str]) -> list[str]:
-        from agents.run import parse_patient_kinds
+        from agents.run import check_patient_kinds
 
-        return parse_patient_kinds(",".join(v))
+        try:
+            return check_patient_kinds(v)
+        except ValueError as exc:
+            raise ValueError(f"{exc} (a list, [] to count every evaluation)") from None
 
 
 class AgentsSection(_Section):

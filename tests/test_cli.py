@@ -82,6 +82,11 @@ def test_bad_input_one_line_exit_2(args: list[str], needle: str) -> None:
         (["store", "--db", "/nonexistent/never.db", "--run", "x", "--connect", "bogus"], "endpoint 'bogus'"),
         (["run", "--population-size", "0"], "population_size: Input should be greater than or equal to 2"),
         (["run", "--patient-kinds", "sweep,swep"], "unknown agent kind 'swep' in patient kinds"),
+        (
+            ["run", "--patient-kinds", ""],
+            "patient kinds '': give agent kinds, comma-separated, or none alone",
+        ),
+        (["run", "--patient-kinds", "none,sweep"], "or none alone"),
         (["store", "--db", "x.db", "--run", "x", "--patient-kinds", "gaa"], "unknown agent kind 'gaa'"),
         (["run", "--listen", "garbage", "--out", "/nonexistent/never"], "endpoint 'garbage'"),
     ],

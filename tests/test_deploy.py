@@ -349,6 +349,8 @@ def test_a_store_with_bad_input_stops_the_launcher_and_is_no_finished_run() -> N
             "unknown key [run] max_eval: did you mean max_evals? the keys are id, ",
         ),
         ('[run]\nid = "x"\npatient_kinds = ["swep"]\n', "unknown agent kind 'swep' in patient kinds"),
+        ('[run]\nid = "x"\npatient_kinds = ["sweep,nm"]\n', "unknown agent kind 'sweep,nm'"),
+        ('[run]\nid = "x"\npatient_kinds = ["none"]\n', "[] to count every evaluation"),
         (
             'worker = 2\n[run]\nid = "x"\n',
             "unknown key worker: did you mean workers? the keys are bus, router,",
