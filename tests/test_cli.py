@@ -338,3 +338,35 @@ def test_evaluates_output_files_are_checked_before_the_solve(tmp_path: Path) -> 
     assert (tmp_path / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     r = run("evaluate", "--params", PLAN, "--budget", "5", "--plot", str(tmp_path / "map.JPG"))
     assert r.returncode == 0 and (tmp_path / "map.JPG").read_bytes()[:2] == b"\xff\xd8"  # any type it writes
+
+
+def test_a_store_resuming_a_run_names_the_settings_it_ignores(tmp_path: Path) -> None:
+    """A store on a database that holds its run keeps the recorded settings; the ones its
+    command line gives otherwise are named with both values (they were ignored silently), and
+    a command line that repeats the recorded run's says nothing."""
+    import os
+
+    from agents.run import run_config
+    from population_store.sqlite_store import SqliteStore
+    from tests.helpers import free_port
+
+    db = tmp_path / "run.sqlite"
+    SqliteStore(db, run_config("x", "scenario2", rounds=5, patient_kinds=["sweep"])).close()
+    env = {**os.environ, "ATEAMS_CONNECT_S": "0.5"}
+    store = [*ATEAMS, "store", "--db", str(db), "--run", "x", "--connect", f"tcp/127.0.0.1:{free_port()}"]
+
+    def warnings(*args: str) -> list[str]:
+        r = subprocess.run([*store, *args], capture_output=True, text=True, env=env, timeout=60)
+        assert r.returncode == 75, r.stderr  # then no router: the settings are read before
+        return [line for line in r.stderr.splitlines() if "WARNING" in line]
+
+    (line,) = warnings("--scenario", "scenario2", "--rounds", "7", "--patient-kinds", "none", "--budget", "9")
+    assert f"{db} holds run x: resumed with its recorded settings; ignored: " in line
+    assert line.split("ignored: ")[1] == (
+        "--budget 9 (recorded: budget 30); --rounds 7 (recorded: 5); --patient-kinds none (recorded: sweep)"
+    )
+    (line,) = warnings("--time-limit", "0.2", "--scenario", "scenario2")
+    assert line.endswith("ignored: --time-limit 0.2 (recorded: budget 30)")
+    assert warnings("--scenario", "scenario2", "--rounds", "5", "--seed", "0") == []
+    (line,) = warnings("--scenario", "scenario1")
+    assert line.endswith("ignored: --scenario scenario1 (recorded: scenario2)")

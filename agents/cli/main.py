@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import sqlite3
 import sys
 import uuid
 from pathlib import Path
@@ -277,6 +278,7 @@ def _run_config(
 @app.command("store")
 @one_line_errors
 def store_cmd(
+    ctx: typer.Context,
     db: Annotated[Path, typer.Option(help="the SQLite database (created, or resumed)")],
     run: RunOpt,
     connect: ConnectOpt = [],  # noqa: B006
@@ -324,7 +326,32 @@ def store_cmd(
         max_minutes=max_minutes,
         seed=seed,
     )
+    _say_kept_settings(ctx, db, cfg)
     raise typer.Exit(run_store(_bus(connect, listen, config), run, db, cfg, linger_s=linger_s))
+
+
+def _given(ctx: typer.Context, name: str) -> bool:
+    return getattr(ctx.get_parameter_source(name), "name", None) == "COMMANDLINE"
+
+
+def _say_kept_settings(ctx: typer.Context, db: Path, cfg: RunConfig) -> None:
+    """A store resuming a run keeps its recorded settings: say which of the command line's differ."""
+    from agents.run import changed_settings
+
+    try:
+        recorded = SqliteStore.read_config(db) if db.is_file() else None
+    except sqlite3.DatabaseError:
+        return  # not a database: the store says so
+    if recorded is None or recorded.run != cfg.run:
+        return  # a new run, or another run's database: the store says so
+    given = [n for n in _RUN_SETTINGS if n != "run" and _given(ctx, n)]
+    if changed := changed_settings(cfg, recorded, given):
+        logging.getLogger("ateams.store").warning(
+            "%s holds run %s: resumed with its recorded settings; ignored: %s",
+            db,
+            cfg.run,
+            "; ".join(changed),
+        )
 
 
 @app.command("worker")
@@ -442,11 +469,7 @@ def run_cmd(
             result, wrote = _stopped_result(out, recorded.run, reason)
             _print_result(result, out, wrote=wrote)
             return
-        ignored = [
-            f"--{name.replace('_', '-')}"
-            for name in _RUN_SETTINGS
-            if getattr(ctx.get_parameter_source(name), "name", None) == "COMMANDLINE"
-        ]
+        ignored = [f"--{name.replace('_', '-')}" for name in _RUN_SETTINGS if _given(ctx, name)]
         if ignored:
             print(
                 f"--resume keeps the recorded run's settings; ignored: {', '.join(ignored)}", file=sys.stderr
