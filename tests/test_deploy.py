@@ -227,6 +227,42 @@ backoff_s = 0.2
     assert _pids(f"--run {run}") == [] and _pids(f"router --listen {ep}") == []
 
 
+def test_a_hub_whose_router_endpoint_is_taken_stops_at_once(tmp_path: Path) -> None:
+    """A real launch whose router cannot bind (another program holds the port): the launcher
+    says the router cannot run and stops the team, exit 2 (the router had exited 1 and been
+    restarted with back-off, the others retrying the router that was not theirs)."""
+    import socket
+
+    run = "itest-taken"
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        ep = f"tcp/127.0.0.1:{held.getsockname()[1]}"
+        team = tmp_path / "team.toml"
+        team.write_text(f"""
+workers = 1
+evaluator = "sleep:0.1"
+[bus]
+connect = ["{ep}"]
+[router]
+listen = ["{ep}"]
+[store]
+db = "{tmp_path / "l.sqlite"}"
+[run]
+id = "{run}"
+[agents]
+constructor = 1
+[supervise]
+backoff_s = 0.2
+""")
+        p = subprocess.run([*ATEAMS, "launch", str(team)], capture_output=True, text=True, timeout=120)
+    out = p.stdout + p.stderr
+    assert p.returncode == 2, out
+    assert "router exited with 2 (bad input: see its log); not restarted" in out
+    assert "stopping every process: the router cannot run" in out and "restarting" not in out
+    assert _pids(f"--run {run}") == []
+
+
 def _pids(pattern: str) -> list[int]:
     out = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True).stdout
     return [int(p) for p in out.split()]
