@@ -1009,60 +1009,6 @@ def test_the_stop_sweep_reaches_a_basin_behind_infeasible_plans_at_its_least_fea
     assert runs_out_of_work(agent, ctx, steps=200, idle=2), "the sweep never ran out of members to sweep"
 
 
-def test_a_sweep_pass_asks_its_positions_side_by_side_first_while_the_run_is_stalled(
-    space: ParamSpace,
-) -> None:
-    """A pass's least-wait searches run side by side, a round of every position as one batch,
-    leased first (priority 1) while the run is stalled: one after another, a search had one job
-    queued at a time and took its turn behind every other agent's (scenario 2, comparison seed
-    3: a sweep's evaluation every fourth or fifth). Each position still finds its least
-    feasible wait (the same plans as one at a time), and a pass of a run no longer stalled
-    goes at the common priority, as does every sweep after the first since the run's best last
-    moved by more than a minute."""
-    lo, hi = space.road_bounds()
-
-    def by_position(x: list[float]) -> tuple[float, bool]:
-        r = space.to_road(x)
-        least = 2 + round(10 * (r[1] - lo[1]) / (hi[1] - lo[1]))  # 2-12 along stop 2's section
-        return 30.0 + (r[3] - least), bool(r[3] >= least)
-
-    start = space.from_road(np.array([(lo[0] + hi[0]) / 2, lo[1] + 0.9 * (hi[1] - lo[1]), 2.0, 40.0, 2.0]))
-    base = space.to_road(start)
-    alone = FakeContext(space, by_position)
-    one_by_one = [StopSweepImprover().least_wait(base.copy(), 3, alone)]
-    for s in StopSweepImprover.positions(lo[1], hi[1], 0):
-        if abs(s - base[1]) >= 0.5 * (hi[1] - lo[1]) / POSITIONS:
-            r = base.copy()
-            r[1] = s
-            one_by_one.append(StopSweepImprover().least_wait(r, 3, alone))
-
-    ctx = FakeContext(space, by_position)
-    ctx.members = {"s": member("s", start, by_position(start)[0]), **_stalled(space, ctx.capacity)}
-    rounds = recorded_rounds(ctx)
-    agent = sweeper()
-    agent.sweep(ctx.members["s"], ctx)
-    stop_2_pass = [(n, p) for n, p in rounds if n > 1]
-    assert stop_2_pass and all(p == 1 for _, p in stop_2_pass)
-    assert max(n for n, _ in stop_2_pass) == POSITIONS - 1  # every position but the base's own
-    assert len(rounds) < len(alone.asked) / 2  # far fewer rounds than evaluations
-    found = {m.key for m in ctx.population() if m.feasible}
-    assert {m.key for m in one_by_one if m is not None} <= found  # the same least waits
-
-    # The first sweep since the run's best last moved goes first, not the ones after it: a
-    # run stalled for good (scenario 3 after its dials) kept its counted agents starved.
-    agent.sweep(ctx.population()[0], ctx)  # from the run's new best: first again
-    rounds.clear()
-    ctx.priority = 0  # as a step sets it before a sweep (its twin's rounds go at it)
-    agent.sweep(ctx.population()[0], ctx)  # the best has not moved since
-    assert rounds and all(p == 0 for _, p in rounds)
-
-    calm = FakeContext(space, by_position)
-    calm.members = {"s": member("s", start, by_position(start)[0])}  # a run not stalled
-    calm_rounds = recorded_rounds(calm)
-    sweeper().sweep(calm.members["s"], calm)
-    assert calm_rounds and all(p == 0 for _, p in calm_rounds)
-
-
 def test_the_stop_sweep_sweeps_the_other_stop_from_what_a_pass_found(space: ParamSpace) -> None:
     """Scenario 2's path off its plateau: the best plans need both stops moved, each a jump no
     local step makes (there the plateau, 24.7, then stop 1 at 8.4 km, 23.3, then stop 2 at 8.8

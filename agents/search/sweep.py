@@ -79,18 +79,6 @@ scenario 2 converged on the plateau (22.96, 23.57): in the second, its third sto
 two positions short of the basin when the run stopped, having bisected w2 at each position
 feasible down to 2 (19, 10, 5, 3, 2: five evaluations where one does).
 
-A pass runs its positions' least-wait searches side by side (``side_by_side``), a round of
-every position one batch, leased first (priority 1) while the run is stalled in the first sweep
-since the run's best last moved by more than STALL_MIN, at the common priority otherwise. Why:
-searching one wait a round and waiting for it while the store leases by turns among the agents
-with queued jobs, a sweep had every fourth or fifth evaluation (scenario 2, comparison seed 3:
-about 75 of evaluations 47-255, from the plateau to the basin). Every stalled sweep first
-(3f4802c) starved the counted agents of a run stalled for good: scenario 3's runs took 169 s
-against 95 (``bench/results/compare_stalled_sweep_reverted.md``). Asynchronous runs, dev seeds
-100-104 of scenario 2, against the code before the same evening: time to the best-found target
-11.3/16.9/15.6/25.2/77.7 s against 33.0/23.0/25.4/17.4/never (evaluations 185/264/233/354/972
-against 452/268/298/315/never).
-
 The run's convergence does not count the sweep's evaluations (``RunConfig.patient_kinds``): with
 them counted, runs converged in the middle of a sweep, on the plateau (scenario 2's dev seed 104,
 23.57, and comparison seed 1, 23.53, in both of its runs of 2026-12-20, at evaluation 600, not
@@ -112,7 +100,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Callable, Generator
+from collections.abc import Callable
 
 import numpy as np
 
@@ -128,9 +116,6 @@ W = {0: 2, 1: 3}  # road coordinates: stop i's own wait
 DIAL_TOGETHER = 2  # waits a round of a dial, side by side (two workers' worth)
 SCOUT_KM = 0.6  # a scout's grid: its points at most this far apart along either stop
 SCOUT_MAX = 16  # and at most this many along one (a long section gets a coarser grid)
-
-
-Rounds = Generator[list[list[float]], list[Member | None], Member | None]
 
 
 class _Stopped(Exception):
@@ -149,7 +134,6 @@ class StopSweepImprover:
         self.dialled: set[float] = set()  # depots whose first feasible plan was dialled
         self.grids = {0: 0, 1: 0}  # passes over each stop so far: its next grid's shift
         self.scouted: set[float] = set()  # depots scouted (``scout``)
-        self.first_at = math.inf  # the run's best when the last sweep that goes first began
 
     @staticmethod
     def positions(lo: float, hi: float, grid: int) -> np.ndarray:
@@ -308,16 +292,12 @@ class StopSweepImprover:
         worse), then stop 1, at the points of their next grids, each wait dialled; a pass that
         finds a plan more than STALL_MIN better than its base moves the base there, and the
         passes go on, one stop then the other, while they move it (at most MAX_PASSES)."""
-        run_best = min((m.objective_min for m in ctx.population() if m.feasible), default=math.inf)
-        first = run_best < self.first_at - STALL_MIN  # the first sweep since the run's best moved
-        if first:
-            self.first_at = run_best
         base, best = ctx.space.to_road(start.params), start.objective_min
         if (twin := self.twin(base, ctx)) is not None and twin.objective_min < best + STALL_MIN:
             base, best = ctx.space.to_road(twin.params), min(best, twin.objective_min)
         for n in range(MAX_PASSES):
             stop = (1, 0)[n % 2]
-            found = self.sweep_stop(base, stop, ctx, first)
+            found = self.sweep_stop(base, stop, ctx)
             if found is not None and found.objective_min < best - STALL_MIN:
                 base, best = ctx.space.to_road(found.params), found.objective_min
             elif n >= 1:
@@ -338,22 +318,20 @@ class StopSweepImprover:
         t[W[0]] = ctx.space.road_bounds()[0][W[0]]
         return self.least_wait(t, W[1], ctx)
 
-    def sweep_stop(self, base: np.ndarray, stop: int, ctx: Context, first: bool = True) -> Member | None:
+    def sweep_stop(self, base: np.ndarray, stop: int, ctx: Context) -> Member | None:
         """``stop`` of road point ``base`` at the points of its next grid, its wait dialled
-        at each: the best feasible plan found (None if none). The points are searched side by
-        side (``side_by_side``), leased first while the run is stalled in the ``first`` sweep
-        since its best last moved by more than STALL_MIN, at the common priority otherwise."""
+        at each: the best feasible plan found (None if none)."""
         lo, hi = ctx.space.road_bounds()
         grid, self.grids[stop] = self.grids[stop], self.grids[stop] + 1
-        searches = []
+        found = []
         for s in self.positions(lo[stop], hi[stop], grid):
             if abs(s - base[stop]) < 0.5 * (hi[stop] - lo[stop]) / POSITIONS:
                 continue  # the base's own neighbourhood: the local searches' part
             r = base.copy()
             r[stop] = s
-            searches.append(self.least_wait_rounds(r, W[stop], ctx))
-        ctx.priority = 1 if first and self.stalled(ctx.population(), ctx.capacity) else 0
-        return least_objective([m for m in side_by_side(searches, ctx) if m is not None])
+            if (m := self.least_wait(r, W[stop], ctx)) is not None:
+                found.append(m)
+        return least_objective(found)
 
     def least_wait(
         self,
@@ -371,32 +349,17 @@ class StopSweepImprover:
         1 is a bisection). A sweep's plans are not swept again. ``gives_way``, asked after each
         round, ends it (``_GivesWay``) when true. With ``guess``, the round after the first
         feasible wait asks where its gap would close (``closing``) instead of a cut."""
-        search = self.least_wait_rounds(r, gene, ctx, sweeping, together, gives_way, guess)
-        return side_by_side([search], ctx)[0]
-
-    def least_wait_rounds(
-        self,
-        r: np.ndarray,
-        gene: int,
-        ctx: Context,
-        sweeping: bool = True,
-        together: int = 1,
-        gives_way: Callable[[], bool] | None = None,
-        guess: bool = True,
-    ) -> Rounds:
-        """``least_wait`` as its rounds: yields each round's plans, is sent their evaluations,
-        returns its result (``side_by_side`` runs several as one batch a round)."""
         lo, hi = ctx.space.road_bounds()
         w_lo, w_hi = round(lo[gene]), round(hi[gene])
 
         found: list[Member] = []
         gaps: dict[int, float] = {}  # the objective of each feasible wait evaluated
 
-        def feasible(ws: list[int]) -> Generator[list[list[float]], list[Member | None], list[bool]]:
+        def feasible(ws: list[int]) -> list[bool]:
             plans = [with_wait(r, gene, w, ctx) for w in ws]
             within = [ctx.space.over_energy_mj(p) == 0 for p in plans]
             asked = [p for p, ok in zip(plans, within, strict=True) if ok]
-            results = iter((yield asked) if asked else [])
+            results = iter(ctx.evaluate(asked) if asked else [])
             out = []
             for w, ok in zip(ws, within, strict=True):
                 m = next(results) if ok else None
@@ -413,11 +376,9 @@ class StopSweepImprover:
             return out
 
         w0 = min(max(round(r[gene]), w_lo), w_hi)
-        if (yield from feasible([w0]))[0]:  # w_lo - 1 known infeasible (virtual), w0 known feasible
+        if feasible([w0])[0]:  # w_lo - 1 known infeasible (virtual), w0 known feasible
             below, above = w_lo - 1, w0
-        elif (top := self.longest_within_energy(r, gene, w0, w_hi, ctx)) > w0 and (
-            yield from feasible([top])
-        )[0]:
+        elif (top := self.longest_within_energy(r, gene, w0, w_hi, ctx)) > w0 and feasible([top])[0]:
             below, above = w0, top
         else:
             return least_objective(found)
@@ -426,7 +387,7 @@ class StopSweepImprover:
             ws = closing(below, above, gaps[above], together) if first_round else []
             first_round = False
             ws = ws or cuts(below, above, together + 1)
-            below, above = narrowed(below, above, ws, (yield from feasible(ws)))
+            below, above = narrowed(below, above, ws, feasible(ws))
         return least_objective(found)
 
     @staticmethod
@@ -464,31 +425,6 @@ def narrowed(below: int, above: int, ws: list[int], oks: list[bool]) -> tuple[in
     above = min([w for w, ok in zip(ws, oks, strict=True) if ok], default=above)
     below = max([w for w, ok in zip(ws, oks, strict=True) if not ok and w < above], default=below)
     return below, above
-
-
-def side_by_side(searches: list[Rounds], ctx: Context) -> list[Member | None]:
-    """Run searches (``least_wait_rounds``) together, every search's plans of a round asked as
-    one batch, until each has returned: their results, in order. Why: a search asks one wait a
-    round and waits for it, so a pass's positions one after another had one job queued at a
-    time; side by side they keep both workers busy when the sweep's jobs go first."""
-    results: list[Member | None] = [None] * len(searches)
-    asks: dict[int, list[list[float]]] = {}
-    for i, s in enumerate(searches):
-        try:
-            asks[i] = next(s)
-        except StopIteration as done:
-            results[i] = done.value
-    while asks:
-        order = list(asks)
-        evaluated = iter(ctx.evaluate([p for i in order for p in asks[i]]))
-        answers = {i: [next(evaluated) for _ in asks[i]] for i in order}
-        asks = {}
-        for i in order:
-            try:
-                asks[i] = searches[i].send(answers[i])
-            except StopIteration as done:
-                results[i] = done.value
-    return results
 
 
 def least_objective(members: list[Member]) -> Member | None:
