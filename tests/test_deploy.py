@@ -183,10 +183,10 @@ nm = 1
     assert nm_asked and nm_asked > 0  # the improver machine's agent took part
 
 
-def test_launcher_restarts_a_killed_worker_and_leaves_nothing_behind(tmp_path: Path) -> None:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    run = "itest-launch"
-    team = tmp_path / "team.toml"
+def _one_machine_team(tmp: Path, ep: str, run: str, agents: str = "", settings: str = "") -> Path:
+    """A team file of the whole team on one machine: a router on ``ep``, the store, a
+    constructor (and ``agents``), one sleeping worker, a short back-off."""
+    team = tmp / "team.toml"
     team.write_text(f"""
 workers = 1
 evaluator = "sleep:0.1"
@@ -195,16 +195,21 @@ connect = ["{ep}"]
 [router]
 listen = ["{ep}"]
 [store]
-db = "{tmp_path / "l.sqlite"}"
+db = "{tmp / "l.sqlite"}"
 [run]
 id = "{run}"
-population_size = 8
-[agents]
+{settings}[agents]
 constructor = 1
-ga = 1
-[supervise]
+{agents}[supervise]
 backoff_s = 0.2
 """)
+    return team
+
+
+def test_launcher_restarts_a_killed_worker_and_leaves_nothing_behind(tmp_path: Path) -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    run = "itest-launch"
+    team = _one_machine_team(tmp_path, ep, run, "ga = 1\n", "population_size = 8\n")
     log = tmp_path / "launch.log"
     launch = subprocess.Popen([*ATEAMS, "launch", str(team)], stdout=open(log, "w"), stderr=subprocess.STDOUT)  # noqa: SIM115
     try:
@@ -238,23 +243,7 @@ def test_a_hub_whose_router_endpoint_is_taken_stops_at_once(tmp_path: Path) -> N
         held.bind(("127.0.0.1", 0))
         held.listen()
         ep = f"tcp/127.0.0.1:{held.getsockname()[1]}"
-        team = tmp_path / "team.toml"
-        team.write_text(f"""
-workers = 1
-evaluator = "sleep:0.1"
-[bus]
-connect = ["{ep}"]
-[router]
-listen = ["{ep}"]
-[store]
-db = "{tmp_path / "l.sqlite"}"
-[run]
-id = "{run}"
-[agents]
-constructor = 1
-[supervise]
-backoff_s = 0.2
-""")
+        team = _one_machine_team(tmp_path, ep, run)
         p = subprocess.run([*ATEAMS, "launch", str(team)], capture_output=True, text=True, timeout=120)
     out = p.stdout + p.stderr
     assert p.returncode == 2, out
