@@ -14,10 +14,13 @@ log = logging.getLogger("ateams.router")
 
 
 BIND_DEADLINE_S = 2.0  # an endpoint in use is not freed by waiting: say so soon
-# An endpoint another process holds, or an address not on this machine: a restart fails the same
-# way, so the router exits as with bad input (2; a supervisor does not restart it) and not as a
-# crash (1, which ``ateams launch`` restarted with back-off for as long as it ran).
-NOT_FREED = ("os error 98", "Address already in use", "os error 99", "Cannot assign requested address")
+# An endpoint another process holds fails the same way on every restart, so the router exits as
+# with bad input (2; a supervisor does not restart it), not as a crash (1, which ``ateams launch``
+# restarted with back-off for as long as it ran). A crashed router's own port is free at once
+# (measured: one killed with -9 under a connected client, a new one bound it straight away). An
+# address not (yet) on this machine, "Cannot assign requested address", stays 1: at boot a
+# hub's address may come after the router's start.
+IN_USE = "Address already in use"  # Linux's os error 98, macOS's 48
 
 
 def run_router(opts: BusOptions) -> int:
@@ -27,8 +30,8 @@ def run_router(opts: BusOptions) -> int:
         session = open_session(router, deadline_s=BIND_DEADLINE_S)
     except ConnectionError as exc:
         where = ", ".join(opts.listen) or "the config's endpoints"
-        if any(n in str(exc) for n in NOT_FREED):
-            log.error("router cannot listen on %s (not retried: fix the endpoint or free it): %s", where, exc)
+        if IN_USE in str(exc):
+            log.error("router cannot listen on %s (not retried: another process holds it): %s", where, exc)
             return USAGE_ERROR
         log.error("router cannot listen on %s: %s", where, exc)
         return 1

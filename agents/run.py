@@ -79,50 +79,6 @@ def run_config(
     return RunConfig(run=run, scenario=sc.model_dump(mode="json"), **settings)
 
 
-def _solver_text(cfg: RunConfig) -> str:
-    s = cfg.scenario.get("solver", {})
-    if s.get("mode") == "wall_time":
-        return f"a {s.get('time_limit_s')} s time limit"
-    return f"budget {s.get('budget')}"
-
-
-def _setting_text(cfg: RunConfig, name: str, recorded: bool = False) -> str:
-    if name == "scenario":
-        return str(cfg.scenario.get("name"))
-    if name in ("time_limit", "budget"):
-        solver = cfg.scenario.get("solver", {})
-        return (
-            _solver_text(cfg)
-            if recorded
-            else str(solver.get("time_limit_s" if name == "time_limit" else name))
-        )
-    value = getattr(cfg, name)
-    if name == "patient_kinds":
-        return ",".join(value) or "none"
-    return str(value)
-
-
-def _setting_value(cfg: RunConfig, name: str) -> Any:
-    if name == "scenario":
-        return {k: v for k, v in cfg.scenario.items() if k != "solver"}
-    if name in ("time_limit", "budget"):
-        return cfg.scenario.get("solver")
-    return getattr(cfg, name)
-
-
-def changed_settings(given: RunConfig, recorded: RunConfig, named: list[str]) -> list[str]:
-    """The settings among ``named`` (RunConfig's, by option name, as given on a command line)
-    whose value in ``given`` is not the recorded run's, each as ``--option value (recorded:
-    value)``. Why: a store resuming a run keeps its recorded settings, and one restarted with a
-    changed command line (a team file edited under a running hub) ran the old run without a word."""
-    return [
-        f"--{name.replace('_', '-')} {_setting_text(given, name)} "
-        f"(recorded: {_setting_text(recorded, name, recorded=True)})"
-        for name in named
-        if _setting_value(given, name) != _setting_value(recorded, name)
-    ]
-
-
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

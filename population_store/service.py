@@ -12,7 +12,7 @@ import logging
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import zenoh
@@ -45,6 +45,7 @@ from population_store.protocol import (
     decode,
     encode,
 )
+from population_store.settings import changed_settings
 from population_store.sqlite_store import SqliteStore
 from population_store.store import MemoryStore
 from scenarios.model import Scenario
@@ -272,15 +273,28 @@ def another_store(session: zenoh.Session, keys: Keys) -> bool:
         time.sleep(0.25)
 
 
-def run_store(opts: BusOptions, run: str, db: Path, config: RunConfig | None, linger_s: float = 3.0) -> int:
+def run_store(
+    opts: BusOptions,
+    run: str,
+    db: Path,
+    config: RunConfig | None,
+    linger_s: float = 3.0,
+    given: Mapping[str, str] | None = None,
+) -> int:
     """Serve until the run stops, then linger so every process hears it: until no agent,
     worker or watcher is left on the run, linger_s at most. The whole linger cost every run 3 s at its end
-    (a 4-evaluation run took 5.1 s, 3 of them after its last process had gone)."""
+    (a 4-evaluation run took 5.1 s, 3 of them after its last process had gone). ``given``: the
+    settings of ``config`` a command line gave (option name: its text), named if a resumed run's
+    recorded ones differ (``changed_settings``)."""
     created = not Path(db).exists()
     store = SqliteStore.create_or_open(db, config)
     if store.config.run != run:
         log.error("%s holds run %r, not %r", db, store.config.run, run)
         return 2
+    if config is not None and given and (changed := changed_settings(config, store.config, given)):
+        log.warning(
+            "%s holds run %s: resumed with its recorded settings; ignored: %s", db, run, "; ".join(changed)
+        )
     with open_session(opts) as session:
         if another_store(session, Keys(run)):
             log.error(

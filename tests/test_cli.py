@@ -343,30 +343,58 @@ def test_evaluates_output_files_are_checked_before_the_solve(tmp_path: Path) -> 
 def test_a_store_resuming_a_run_names_the_settings_it_ignores(tmp_path: Path) -> None:
     """A store on a database that holds its run keeps the recorded settings; the ones its
     command line gives otherwise are named with both values (they were ignored silently), and
-    a command line that repeats the recorded run's says nothing."""
+    a command line that decides what the recorded run's did says nothing (the same kinds in
+    another order, the same budget). A foreign database still gets the store's own error."""
     import os
+    import sqlite3
 
     from agents.run import run_config
     from population_store.sqlite_store import SqliteStore
     from tests.helpers import free_port
 
     db = tmp_path / "run.sqlite"
-    SqliteStore(db, run_config("x", "scenario2", rounds=5, patient_kinds=["sweep"])).close()
+    SqliteStore(db, run_config("x", "scenario2", rounds=5, patient_kinds=["sweep", "nm"])).close()
     env = {**os.environ, "ATEAMS_CONNECT_S": "0.5"}
-    store = [*ATEAMS, "store", "--db", str(db), "--run", "x", "--connect", f"tcp/127.0.0.1:{free_port()}"]
+    bus = ["--run", "x", "--connect", f"tcp/127.0.0.1:{free_port()}"]
 
-    def warnings(*args: str) -> list[str]:
-        r = subprocess.run([*store, *args], capture_output=True, text=True, env=env, timeout=60)
+    def warnings(*args: str, on: Path = db) -> list[str]:
+        cmd = [*ATEAMS, "store", "--db", str(on), *bus, *args]
+        r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=60)
         assert r.returncode == 75, r.stderr  # then no router: the settings are read before
-        return [line for line in r.stderr.splitlines() if "WARNING" in line]
+        return [line for line in r.stderr.splitlines() if "ateams.store WARNING" in line]
 
     (line,) = warnings("--scenario", "scenario2", "--rounds", "7", "--patient-kinds", "none", "--budget", "9")
     assert f"{db} holds run x: resumed with its recorded settings; ignored: " in line
-    assert line.split("ignored: ")[1] == (
-        "--budget 9 (recorded: budget 30); --rounds 7 (recorded: 5); --patient-kinds none (recorded: sweep)"
+    assert line.split("ignored: ")[1].split("; ") == [
+        "--budget 9 (recorded: budget 30)",
+        "--rounds 7 (recorded: 5)",
+        "--patient-kinds none (recorded: sweep,nm)",
+    ]
+    (line,) = warnings("--time-limit", "0.2", "--max-minutes", "1", "--scenario", "scenario2")
+    assert line.endswith(
+        "ignored: --max-minutes 1.0 (recorded: unset); --time-limit 0.2 (recorded: budget 30)"
     )
-    (line,) = warnings("--time-limit", "0.2", "--scenario", "scenario2")
-    assert line.endswith("ignored: --time-limit 0.2 (recorded: budget 30)")
-    assert warnings("--scenario", "scenario2", "--rounds", "5", "--seed", "0") == []
+    same = ("--scenario", "scenario2", "--rounds", "5", "--seed", "0", "--patient-kinds", "nm,sweep")
+    assert warnings(*same, "--budget", "30") == []
     (line,) = warnings("--scenario", "scenario1")
     assert line.endswith("ignored: --scenario scenario1 (recorded: scenario2)")
+    edited = tmp_path / "s2.toml"  # scenario 2 under its own name, solved with other settings
+    edited.write_text(
+        ((Path(__file__).parents[1] / "scenarios/data/scenario2.toml").read_text())
+        + "\n[solver]\ncopies = 4\n"
+    )
+    (line,) = warnings("--scenario", str(edited))
+    assert line.endswith(f"ignored: --scenario {edited} (recorded: scenario2, its contents differ)")
+
+    foreign = tmp_path / "foreign.db"  # a table named as the store's, and another program's
+    with sqlite3.connect(foreign) as con:
+        con.execute("CREATE TABLE meta (k TEXT, v TEXT)")
+        con.execute("INSERT INTO meta VALUES ('config', 'not json')")
+        con.execute("CREATE TABLE other (id INTEGER)")
+    r = subprocess.run(
+        [*ATEAMS, "store", "--db", str(foreign), *bus], capture_output=True, text=True, env=env
+    )
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip().splitlines() == [
+        f"ateams: error: {foreign}: not a store's database: it holds other tables (other)"
+    ]

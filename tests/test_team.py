@@ -352,22 +352,29 @@ def test_a_store_that_dies_under_ateams_run_is_an_error_not_an_empty_result(tmp_
 
 
 def test_a_router_that_cannot_listen_says_so_and_exits(tmp_path: Path) -> None:
-    """An endpoint another process holds, or an address not on this machine (192.0.2.10, a
-    documentation address), fails the same way on every restart: exit 2, as bad input, which
-    supervisors do not restart (it exited 1, a crash, restarted with back-off)."""
+    """An endpoint another process holds fails the same way on every restart: exit 2, as bad
+    input, which supervisors do not restart (it exited 1, a crash, restarted with back-off). An
+    address not on this machine (192.0.2.10, a documentation address) may be one not assigned
+    yet at boot: exit 1, restarted."""
     with socket.socket() as held:  # the endpoint is taken
         held.bind(("127.0.0.1", 0))
         held.listen()
         port = held.getsockname()[1]
-        for ep, needle in (
-            (f"tcp/127.0.0.1:{port}", "Address already in use"),
-            (f"tcp/192.0.2.10:{port}", "Cannot assign requested address"),
-        ):
+        cases = (
+            (
+                f"tcp/127.0.0.1:{port}",
+                2,
+                " (not retried: another process holds it): ",
+                "Address already in use",
+            ),
+            (f"tcp/192.0.2.10:{port}", 1, ": ", "Cannot assign requested address"),
+        )
+        for ep, code, said, needle in cases:
             p = subprocess.run(
                 [*ATEAMS, "router", "--listen", ep], capture_output=True, text=True, timeout=60
             )
-            assert p.returncode == 2, p.stderr
-            assert f"router cannot listen on {ep} (not retried: fix the endpoint or free it)" in p.stderr
+            assert p.returncode == code, p.stderr
+            assert f"router cannot listen on {ep}{said}" in p.stderr
             assert needle in p.stderr and "Traceback" not in p.stderr
 
 

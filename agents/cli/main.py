@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import sqlite3
 import sys
 import uuid
 from pathlib import Path
@@ -326,32 +325,12 @@ def store_cmd(
         max_minutes=max_minutes,
         seed=seed,
     )
-    _say_kept_settings(ctx, db, cfg)
-    raise typer.Exit(run_store(_bus(connect, listen, config), run, db, cfg, linger_s=linger_s))
+    given = {n: str(ctx.params[n]) for n in _RUN_SETTINGS if n != "run" and _given(ctx, n)}
+    raise typer.Exit(run_store(_bus(connect, listen, config), run, db, cfg, linger_s=linger_s, given=given))
 
 
 def _given(ctx: typer.Context, name: str) -> bool:
     return getattr(ctx.get_parameter_source(name), "name", None) == "COMMANDLINE"
-
-
-def _say_kept_settings(ctx: typer.Context, db: Path, cfg: RunConfig) -> None:
-    """A store resuming a run keeps its recorded settings: say which of the command line's differ."""
-    from agents.run import changed_settings
-
-    try:
-        recorded = SqliteStore.read_config(db) if db.is_file() else None
-    except sqlite3.DatabaseError:
-        return  # not a database: the store says so
-    if recorded is None or recorded.run != cfg.run:
-        return  # a new run, or another run's database: the store says so
-    given = [n for n in _RUN_SETTINGS if n != "run" and _given(ctx, n)]
-    if changed := changed_settings(cfg, recorded, given):
-        logging.getLogger("ateams.store").warning(
-            "%s holds run %s: resumed with its recorded settings; ignored: %s",
-            db,
-            cfg.run,
-            "; ".join(changed),
-        )
 
 
 @app.command("worker")
