@@ -26,17 +26,17 @@ IN_USE = "Address already in use"  # Linux's os error 98, macOS's 48
 def run_router(opts: BusOptions) -> int:
     exit_on_sigterm()
     router = BusOptions(opts.connect, opts.listen, opts.config_file, mode="router")
+    where = ", ".join(opts.listen) or "the config's endpoints"
     try:
         session = open_session(router, deadline_s=BIND_DEADLINE_S)
     except ConnectionError as exc:
-        where = ", ".join(opts.listen) or "the config's endpoints"
         if IN_USE in str(exc):
             log.error("router cannot listen on %s (not retried: another process holds it): %s", where, exc)
             return USAGE_ERROR
         log.error("router cannot listen on %s: %s", where, exc)
         return 1
     with session:
-        log.info("router listening on %s", ", ".join(opts.listen) or "the config's endpoints")
+        log.info("router listening on %s", where)
         with contextlib.suppress(KeyboardInterrupt):
             threading.Event().wait()
     return 0
