@@ -215,11 +215,16 @@ def test_resume_refuses_a_baseline_run_and_says_what_it_ignores(tmp_path: Path) 
         "9",
         "--population-size",
         "10",
+        "--rounds",
+        "5",
+        "--run",
+        "other",
         "--evaluator",
         "sleep:0",
     )
     assert r.returncode == 0, r.stderr
-    assert "--resume keeps the recorded run's settings; ignored: --seed, --population-size" in r.stderr
+    ignored = "--run other (recorded: t); --seed 9 (recorded: 0); --population-size 10 (recorded: 30)\n"
+    assert "--resume keeps the recorded run's settings; ignored: " + ignored in r.stderr  # not --rounds 5
     assert json.loads((team / "result.json").read_text())["run"] == "t"
 
 

@@ -19,6 +19,7 @@ from agents.cli.tables import evaluation_table, print_table, route_table, scenar
 from inner_solver import Evaluation, parse_params
 from population_store.bus import BusOptions
 from population_store.protocol import ProtocolError, RunConfig, check_name
+from population_store.settings import changed_settings
 from population_store.sqlite_store import SqliteStore
 from scenarios import builtin_names, load_scenario
 from scenarios.loader import describe_validation_error
@@ -325,12 +326,18 @@ def store_cmd(
         max_minutes=max_minutes,
         seed=seed,
     )
-    given = {n: str(ctx.params[n]) for n in _RUN_SETTINGS if n != "run" and _given(ctx, n)}
+    given = _named_settings(ctx)
     raise typer.Exit(run_store(_bus(connect, listen, config), run, db, cfg, linger_s=linger_s, given=given))
 
 
 def _given(ctx: typer.Context, name: str) -> bool:
     return getattr(ctx.get_parameter_source(name), "name", None) == "COMMANDLINE"
+
+
+def _named_settings(ctx: typer.Context) -> dict[str, str]:
+    """The run settings given on the command line (all but --run), each with its text: what
+    ``changed_settings`` compares with a resumed run's recorded ones."""
+    return {n: str(ctx.params[n]) for n in _RUN_SETTINGS if n != "run" and _given(ctx, n)}
 
 
 @app.command("worker")
@@ -431,6 +438,7 @@ def run_cmd(
     _logging("WARNING")  # a dropped bus message is said, beside the progress lines
     if resume and lockstep:
         raise fail("--resume continues an asynchronous run; a --lockstep run starts afresh")
+    recorded: RunConfig | None = None
     if resume:
         recorded = SqliteStore.read_config(out / "store.sqlite") if (out / "store.sqlite").exists() else None
         if recorded is None:
@@ -448,30 +456,31 @@ def run_cmd(
             result, wrote = _stopped_result(out, recorded.run, reason)
             _print_result(result, out, wrote=wrote)
             return
-        ignored = [f"--{name.replace('_', '-')}" for name in _RUN_SETTINGS if _given(ctx, name)]
+    elif (out / "store.sqlite").exists():
+        raise fail(
+            f"{out / 'store.sqlite'} already holds a run: continue it with --resume, or choose another --out"
+        )
+    cfg = _run_config(
+        recorded.run if recorded else run or f"r{uuid.uuid4().hex[:8]}",
+        scenario,
+        time_limit,
+        budget,
+        patient_kinds,
+        population_size=population_size,
+        rounds=rounds,
+        max_evals=max_evals,
+        max_minutes=max_minutes,
+        seed=seed,
+    )
+    if recorded is not None:  # the command line's settings, compared to name the ones ignored
+        ignored = changed_settings(cfg, recorded, _named_settings(ctx))
+        if run is not None and _given(ctx, "run") and run != recorded.run:
+            ignored.insert(0, f"--run {run} (recorded: {recorded.run})")
         if ignored:
             print(
-                f"--resume keeps the recorded run's settings; ignored: {', '.join(ignored)}", file=sys.stderr
+                f"--resume keeps the recorded run's settings; ignored: {'; '.join(ignored)}", file=sys.stderr
             )
         cfg = recorded
-    else:
-        if (out / "store.sqlite").exists():
-            raise fail(
-                f"{out / 'store.sqlite'} already holds a run: continue it with --resume, "
-                "or choose another --out"
-            )
-        cfg = _run_config(
-            run or f"r{uuid.uuid4().hex[:8]}",
-            scenario,
-            time_limit,
-            budget,
-            patient_kinds,
-            population_size=population_size,
-            rounds=rounds,
-            max_evals=max_evals,
-            max_minutes=max_minutes,
-            seed=seed,
-        )
     if lockstep:
         from agents.lockstep import lockstep_team
 
