@@ -165,7 +165,7 @@ def open_session(
     config = opts.config()
     while True:
         try:
-            return zenoh.open(config)
+            return open_hearing_signals(config)
         except zenoh.ZError as exc:
             why = gone() if gone is not None else None
             if why:
@@ -186,6 +186,28 @@ def open_session(
                 ) from None
             time.sleep(0.2)
             config = opts.config()  # a zenoh Config is consumed by open
+
+
+def open_hearing_signals(config: zenoh.Config) -> zenoh.Session:
+    """``zenoh.open`` in a thread of its own, the caller waiting on it in short joins. Why: a
+    signal's Python handler runs only between the main thread's bytecodes, and open blocks in
+    native code for up to its handshake timeout (10 s) against a port where another program
+    listens: a SIGTERM or Ctrl-C waited that long (measured), and a launcher's stop with it."""
+    box: list[zenoh.Session | BaseException] = []
+
+    def opener() -> None:
+        try:
+            box.append(zenoh.open(config))
+        except BaseException as exc:  # handed to the caller
+            box.append(exc)
+
+    thread = threading.Thread(target=opener, name="zenoh-open", daemon=True)
+    thread.start()
+    while thread.is_alive():
+        thread.join(0.1)
+    if isinstance(box[0], BaseException):
+        raise box[0]
+    return box[0]
 
 
 class Keys:

@@ -378,6 +378,36 @@ def test_a_router_that_cannot_listen_says_so_and_exits(tmp_path: Path) -> None:
             assert needle in p.stderr and "Traceback" not in p.stderr
 
 
+def test_a_process_opening_a_session_to_a_foreign_listener_hears_sigterm_at_once() -> None:
+    """A worker pointed at a port another (non-zenoh) program listens on blocks in zenoh's open
+    for its handshake timeout, 10 s: SIGTERM ends it within a second or two, not after that."""
+    import signal
+
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        held.settimeout(20)
+        ep = f"tcp/127.0.0.1:{held.getsockname()[1]}"
+        worker = subprocess.Popen(
+            [*ATEAMS, "worker", "--connect", ep, "--run", "itest-foreign"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            conn, _ = held.accept()  # the worker's open is under way, in its handshake
+            with conn:
+                t0 = time.monotonic()
+                worker.send_signal(signal.SIGTERM)
+                code = worker.wait(timeout=30)
+                took = time.monotonic() - t0
+        finally:
+            if worker.poll() is None:
+                worker.kill()
+    assert code == 0, worker.communicate()
+    assert took < 3, f"SIGTERM took {took:.1f} s"
+
+
 def test_a_run_whose_workers_have_all_died_stops_and_says_why(tmp_path: Path) -> None:
     """With its one worker killed and no other online, nobody is left to evaluate: `ateams run`
     says which child exited, with its log, stops the run with the reason and exits (it waited
