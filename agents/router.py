@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
+import sys
 import threading
+
+import zenoh
 
 from agents.cli.errors import USAGE_ERROR
 from agents.process import exit_on_sigterm
@@ -23,8 +27,21 @@ BIND_DEADLINE_S = 2.0  # an endpoint in use is not freed by waiting: say so soon
 IN_USE = "Address already in use"  # Linux's os error 98, macOS's 48
 
 
+# zenoh's own log lines the router prints (to stdout, its log under a launcher): the warnings,
+# each link it accepts with the peer's address, and the handshakes it refuses (a wrong
+# password is a debug line of the accept step; a TLS client that does not trust the
+# certificate, a warning). RUST_LOG, where set, replaces it.
+ZENOH_LOG = (
+    "warn,zenoh_link_tcp::unicast=debug,zenoh_link_tls::unicast=debug,"
+    "zenoh_transport::unicast::establishment::accept=debug"
+)
+
+
 def run_router(opts: BusOptions) -> int:
     exit_on_sigterm()
+    if not sys.stdout.isatty():
+        os.environ.setdefault("NO_COLOR", "1")  # zenoh colours its lines, also into a log file
+    zenoh.init_log_from_env_or(ZENOH_LOG)
     router = BusOptions(opts.connect, opts.listen, opts.config_file, mode="router")
     where = ", ".join(opts.listen) or "the config's endpoints"
     try:

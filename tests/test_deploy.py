@@ -69,6 +69,8 @@ def _connects(client_conf: Path, **override: object) -> bool:
 
 
 def test_secured_router_refuses_strangers_and_a_run_completes_over_tls(tmp_path: Path) -> None:
+    """A wrong password, none, a client without the CA, plain TCP: each refused, and each
+    refusal in the router's log; then a run over TLS completes."""
     port = free_port()
     router_conf, client_conf, _ = _tls_configs(tmp_path, port, "right-pass")
     team = tmp_path / "team.toml"
@@ -115,6 +117,10 @@ destroyer = 1
     assert db.execute("SELECT count(*) FROM archive").fetchone()[0] >= 40
     kinds = {k for (k,) in db.execute("SELECT kind FROM agents")}
     assert {"constructor", "ga", "destroyer"} <= kinds
+    router_log = (tmp_path / "logs" / "router.log").read_text()  # each refusal, in zenoh's words
+    for refused in ("Invalid password", "Expected extension", "fatal alert: UnknownCA", "InvalidContentType"):
+        assert refused in router_log, router_log[-3000:]
+    assert "Accepted TLS connection on 127.0.0.1:" in router_log and "\x1b[" not in router_log
 
 
 def test_split_team_on_stand_in_machines(tmp_path: Path) -> None:
