@@ -5,9 +5,10 @@ A process that exits with 0 is done (the run stopped); one that exits with 2 has
 (a router or store so: everything stops, the launcher exits 2; any other: it exits 2 at the end);
 one that crashes, is killed or finds no router or store (75) is started again after a back-off
 that doubles up to a cap (and resets once it has run for a minute), unless the team's store
-has finished: the run is over. The launcher leaves when every
-process is done, RUN_OVER_GRACE_S after the store finished (a process that never reached it,
-an agent started on a run already over, is stopped), or on Ctrl-C / SIGTERM.
+has finished (on a machine without it: any of its processes has): the run is over. The
+launcher leaves when every process is done, RUN_OVER_GRACE_S after the run is over (a process
+that never reached the store, an agent started on a run already over, is stopped), or on
+Ctrl-C / SIGTERM.
 """
 
 from __future__ import annotations
@@ -203,10 +204,15 @@ class Launcher:
         return USAGE_ERROR if any(s.code == USAGE_ERROR for s in self.specs) else 0
 
     def _run_over(self) -> bool:
-        """Whether this team's store has finished (it exits with 0 once the run has stopped):
-        a process that fails after that, a worker whose result came too late, is not started
-        again only to find no store and fail again."""
-        return any(s.name == "store" and s.done and s.code == 0 for s in self.specs)
+        """Whether this team's store has finished (it exits with 0 once the run has stopped),
+        or, on a machine without the store, any of its processes but the router has (a worker or
+        agent exits with 0 once it has heard the run stop; also on a SIGTERM of its own): a
+        process that fails after that, a worker whose result came too late, is not started again
+        only to find no store and fail again (without the second rule, on a worker machine, one
+        restarted with back-off until Ctrl-C)."""
+        if any(s.name == "store" for s in self.specs):
+            return any(s.name == "store" and s.done and s.code == 0 for s in self.specs)
+        return any(s.name != "router" and s.done and s.code == 0 for s in self.specs)
 
     def stop(self, grace_s: float = 10.0) -> None:
         live = [s.proc for s in self.specs if s.proc is not None and s.proc.poll() is None]

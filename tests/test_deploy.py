@@ -336,6 +336,25 @@ def test_the_launcher_does_not_restart_a_process_once_the_store_has_finished() -
     assert out.count("started worker0") == 1 and took < 20, out
 
 
+def test_a_machine_without_the_store_takes_a_finished_process_for_the_run_over() -> None:
+    """On a worker machine one worker finishing (exit 0: it heard the run stop) ends the run
+    for the launcher: one in back-off (it had found no store, 75) is not started again, one
+    still trying is stopped after the grace (they were restarted until Ctrl-C)."""
+    code, out, took = _launch_stand_ins(
+        """
+    Supervised("worker0", ["import time; time.sleep(1)"]),
+    Supervised("worker1", ["raise SystemExit(75)"]),
+    Supervised("agent", ["import time; time.sleep(60)"]),
+""",
+        grace_s=2.0,
+    )
+    assert code == 0, out
+    assert "worker1 exited with 75; restarting in 30 s" in out and "worker0 finished" in out
+    assert "worker1 not restarted: the run has stopped" in out
+    assert "the run is over: stopping what still runs (agent)" in out
+    assert out.count("started worker1") == 1 and took < 20, out
+
+
 def test_a_store_with_bad_input_stops_the_launcher_and_is_no_finished_run() -> None:
     """A store that exits 2 (its database another run's, say) is not a run that has finished:
     a worker that then finds no store (75) was counted as late for a run over, and the launcher
