@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import TextIO
 
 from agents.cli.errors import USAGE_ERROR
-from agents.run import AGENT_KINDS, die_with_parent
+from agents.run import AGENT_KINDS, child_env, die_with_parent
 from agents.teamfile import TeamFile
 
 HEALTHY_S = 60.0
@@ -113,6 +113,7 @@ class Launcher:
                 stderr=subprocess.STDOUT,
                 start_new_session=True,
                 preexec_fn=die_with_parent,
+                env=child_env(),
             )
         finally:
             if log is not subprocess.DEVNULL:

@@ -93,6 +93,18 @@ def die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
+# Each child's numpy (OpenBLAS) starts a thread per core at import and would run its linear
+# algebra over all of them: with one process per core that only oversubscribes, and the pool's
+# start-up cost 0.06-0.13 s of CPU in each of a run's ten processes (measured: 0.41 against
+# 0.47-0.52 s for an agent's imports). A value in the environment wins.
+CHILD_ENV_DEFAULTS = {"OPENBLAS_NUM_THREADS": "1"}
+
+
+def child_env(extra: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment of a process this package starts: ours, CHILD_ENV_DEFAULTS under it."""
+    return {**CHILD_ENV_DEFAULTS, **os.environ, **(extra or {})}
+
+
 @dataclass
 class Team:
     """The child processes of one run, stopped together."""
@@ -110,7 +122,7 @@ class Team:
                 stdout=out,
                 stderr=subprocess.STDOUT,
                 start_new_session=True,
-                env={**os.environ, **self.env},
+                env=child_env(self.env),
             )
         finally:
             if out is not subprocess.DEVNULL:

@@ -497,3 +497,14 @@ def test_a_team_closes_the_log_files_it_opens_for_its_children(tmp_path: Path) -
         team.stop()
     assert [w for w in caught if issubclass(w.category, ResourceWarning)] == []
     assert all("Usage:" in (tmp_path / f"p{i}.log").read_text() for i in range(3))
+
+
+def test_children_get_one_blas_thread_unless_the_environment_says_otherwise(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from agents.run import child_env
+
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    assert child_env({"X": "1"})["OPENBLAS_NUM_THREADS"] == "1" and child_env({"X": "1"})["X"] == "1"
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "4")
+    assert child_env()["OPENBLAS_NUM_THREADS"] == "4"
