@@ -1,11 +1,13 @@
 """``ateams launch``: start a team file's processes, supervise them, stop them all together.
 
-A process that exits with 0 is done (the run stopped); one that exits with 2 has bad input
+A process that exits with 0 is done (the run stopped); one a SIGTERM stopped (143) is left
+stopped, the run going on; one that exits with 2 has bad input
 (``agents.cli.errors``: it would fail the same way again) and is left, its reason in its log
 (a router or store so: everything stops, the launcher exits 2; any other: it exits 2 at the end);
 one that crashes, is killed or finds no router or store (75) is started again after a back-off
 that doubles up to a cap (and resets once it has run for a minute), unless the team's store
-has finished (on a machine without it: any of its processes has): the run is over. The
+has finished (on a machine without it: any of its processes but the router has, with 0):
+the run is over. The
 launcher leaves when every process is done, RUN_OVER_GRACE_S after the run is over (a process
 that never reached the store, an agent started on a run already over, is stopped), or on
 Ctrl-C / SIGTERM.
@@ -21,12 +23,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from agents.cli.errors import USAGE_ERROR
+from agents.cli.errors import TERMINATED, USAGE_ERROR
 from agents.run import AGENT_KINDS, child_env, die_with_parent
 from agents.teamfile import TeamFile
 
 HEALTHY_S = 60.0
-RUN_OVER_GRACE_S = 15.0  # s: once the store has finished, how long the others get to leave
+RUN_OVER_GRACE_S = 15.0  # s: once the run is over (``_run_over``), how long the others get to leave
 
 
 @dataclass
@@ -141,7 +143,7 @@ class Launcher:
                 self._start(s)
             self._say("running:\n" + self.status())
             sup = self.team.supervise
-            over_at: float | None = None  # when the store finished
+            over_at: float | None = None  # when the run was over
             while True:
                 now = time.monotonic()
                 for s in self.specs:
@@ -160,6 +162,10 @@ class Launcher:
                     if code == 0:
                         s.done, s.code = True, code
                         self._say(f"{s.name} finished")
+                        continue
+                    if code == TERMINATED:  # a SIGTERM from outside stopped it: on purpose
+                        s.done, s.code = True, code
+                        self._say(f"{s.name} was stopped by a SIGTERM (exit {code}); not restarted")
                         continue
                     if code == USAGE_ERROR:
                         s.done, s.code = True, code
@@ -207,7 +213,8 @@ class Launcher:
     def _run_over(self) -> bool:
         """Whether this team's store has finished (it exits with 0 once the run has stopped),
         or, on a machine without the store, any of its processes but the router has (a worker or
-        agent exits with 0 once it has heard the run stop; also on a SIGTERM of its own): a
+        agent exits with 0 once it has heard the run stop; a SIGTERM of its own ends it with
+        TERMINATED, 143, which is not this): a
         process that fails after that, a worker whose result came too late, is not started again
         only to find no store and fail again (without the second rule, on a worker machine, one
         restarted with back-off until Ctrl-C)."""

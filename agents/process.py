@@ -14,6 +14,7 @@ import uuid
 import numpy as np
 import zenoh
 
+from agents.cli.errors import TERMINATED
 from agents.search import ParamSpace, make_agent
 from population_store.bus import JOIN_S, BusOptions, Keys, open_session, request_retry
 from population_store.protocol import (
@@ -54,11 +55,12 @@ def exit_on_sigterm(grace_s: int = TERM_GRACE_S) -> None:
     """SIGTERM unwinds like Ctrl-C, so ``with`` blocks close their zenoh sessions; and arms an
     alarm, whose default action ends the process, in case the unwinding hangs (a session that
     does not close): a child's SIGTERM from a dead parent (``die_with_parent``) has no SIGKILL
-    behind it, so a hung child would be left running."""
+    behind it, so a hung child would be left running. It exits TERMINATED (143), not 0: on a
+    machine without the store, ``ateams launch`` takes a process's 0 for the run's end."""
 
     def on_sigterm(*_: object) -> None:
         signal.alarm(grace_s)
-        sys.exit(0)
+        sys.exit(TERMINATED)
 
     signal.signal(signal.SIGTERM, on_sigterm)
 

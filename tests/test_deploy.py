@@ -355,6 +355,22 @@ def test_a_machine_without_the_store_takes_a_finished_process_for_the_run_over()
     assert out.count("started worker1") == 1 and took < 20, out
 
 
+def test_a_process_stopped_by_a_sigterm_is_left_stopped_and_is_not_the_run_over() -> None:
+    """A worker that a SIGTERM from outside stopped (143) is not started again, and is not taken
+    for the run's end: the one in back-off is dropped only once another has finished (0)."""
+    code, out, took = _launch_stand_ins(
+        """
+    Supervised("worker0", ["raise SystemExit(143)"]),
+    Supervised("worker1", ["raise SystemExit(75)"]),
+    Supervised("agent", ["import time; time.sleep(3)"]),
+""",
+    )
+    assert code == 0, out
+    assert "worker0 was stopped by a SIGTERM (exit 143); not restarted" in out
+    assert out.index("agent finished") < out.index("worker1 not restarted: the run has stopped"), out
+    assert out.count("started worker0") == 1 and "every process is done" in out and took < 20, out
+
+
 def test_a_store_with_bad_input_stops_the_launcher_and_is_no_finished_run() -> None:
     """A store that exits 2 (its database another run's, say) is not a run that has finished:
     a worker that then finds no store (75) was counted as late for a run over, and the launcher

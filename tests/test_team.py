@@ -399,12 +399,13 @@ def test_a_process_opening_a_session_to_a_foreign_listener_hears_sigterm_at_once
             with conn:
                 t0 = time.monotonic()
                 worker.send_signal(signal.SIGTERM)
-                code = worker.wait(timeout=30)
+                out = worker.communicate(timeout=30)  # its pipes closed too
                 took = time.monotonic() - t0
         finally:
             if worker.poll() is None:
                 worker.kill()
-    assert code == 0, worker.communicate()
+                worker.communicate()
+    assert worker.returncode == 143, out  # TERMINATED: stopped from outside, not the run's end
     assert took < 3, f"SIGTERM took {took:.1f} s"
 
 

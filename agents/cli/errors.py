@@ -3,7 +3,8 @@
 Exit code 2 is bad input (a usage error: the same command fails the same way); 75 (sysexits'
 EX_TEMPFAIL) is a bus that did not answer: no router to reach, no store on the run, which a
 later try can find (a hub machine not up yet). ``ateams launch`` and the systemd units restart
-the second and not the first."""
+the second and not the first. 143 (128 + SIGTERM, as a shell reports a process a SIGTERM
+ended) is a process stopped from outside: not restarted, and not a run that has stopped (0)."""
 
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ P = ParamSpec("P")
 R = TypeVar("R")
 USAGE_ERROR = 2
 UNAVAILABLE = 75
+TERMINATED = 143
 
 
 def fail(message: str, code: int = USAGE_ERROR) -> typer.Exit:
