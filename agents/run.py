@@ -96,8 +96,9 @@ def die_with_parent() -> None:
 # Each child's numpy (OpenBLAS) starts a thread per core at import and would run its linear
 # algebra over all of them: with one process per core that only oversubscribes, and the pool's
 # start-up cost 0.06-0.13 s of CPU in each of a run's ten processes (measured: 0.41 against
-# 0.47-0.52 s for an agent's imports). A value in the environment wins.
-CHILD_ENV_DEFAULTS = {"OPENBLAS_NUM_THREADS": "1"}
+# 0.47-0.52 s for an agent's imports). OpenMP's the same, as the systemd worker unit sets them.
+# A value in the environment wins.
+CHILD_ENV_DEFAULTS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 
 
 def child_env(extra: dict[str, str] | None = None) -> dict[str, str]:

@@ -192,19 +192,34 @@ def open_hearing_signals(config: zenoh.Config) -> zenoh.Session:
     """``zenoh.open`` in a thread of its own, the caller waiting on it in short joins. Why: a
     signal's Python handler runs only between the main thread's bytecodes, and open blocks in
     native code for up to its handshake timeout (10 s) against a port where another program
-    listens: a SIGTERM or Ctrl-C waited that long (measured), and a launcher's stop with it."""
+    listens: a SIGTERM or Ctrl-C waited that long (measured). A session the caller left
+    before it opened (the handler's exit) is closed by the thread, not left unowned."""
     box: list[zenoh.Session | BaseException] = []
+    lock, abandoned = threading.Lock(), threading.Event()
 
     def opener() -> None:
         try:
-            box.append(zenoh.open(config))
+            session = zenoh.open(config)
         except BaseException as exc:  # handed to the caller
             box.append(exc)
+            return
+        with lock:
+            if not abandoned.is_set():
+                box.append(session)
+                return
+        session.close()
 
     thread = threading.Thread(target=opener, name="zenoh-open", daemon=True)
     thread.start()
-    while thread.is_alive():
-        thread.join(0.1)
+    try:
+        while thread.is_alive():
+            thread.join(0.1)
+    except BaseException:  # a signal's handler left: the session, if any, is nobody's
+        with lock:
+            abandoned.set()
+            if box and isinstance(box[0], zenoh.Session):
+                box[0].close()
+        raise
     if isinstance(box[0], BaseException):
         raise box[0]
     return box[0]

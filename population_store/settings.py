@@ -43,6 +43,13 @@ def _setting_value(cfg: RunConfig, name: str, named: Collection[str]) -> Any:
     return getattr(cfg, name)
 
 
+def _but_budget(scenario: dict[str, Any]) -> dict[str, Any]:
+    """A scenario less the solver keys a --budget or --time-limit decides."""
+    decided = {k for keys in _SOLVER_OPTIONS.values() for k in keys}
+    solver = {k: v for k, v in scenario.get("solver", {}).items() if k not in decided}
+    return {**scenario, "solver": solver}
+
+
 def changed_settings(given: RunConfig, recorded: RunConfig, named: Mapping[str, str]) -> list[str]:
     """The settings ``named`` (RunConfig's by option name, each with its text as given on a
     command line) whose value in ``given`` is not the recorded run's, each as ``--option text
@@ -53,6 +60,9 @@ def changed_settings(given: RunConfig, recorded: RunConfig, named: Mapping[str, 
             continue
         was = _recorded_text(recorded, name)
         if name == "scenario" and given.scenario.get("name") == was:
-            was += ", its contents differ"
+            # the same scenario but for its budget or time limit (a run created with a --budget
+            # or --time-limit not given again): say the recorded one; else the contents changed
+            same = _but_budget(given.scenario) == _but_budget(recorded.scenario)
+            was += f" with {_recorded_text(recorded, 'budget')}" if same else ", its contents differ"
         out.append(f"--{name.replace('_', '-')} {text} (recorded: {was})")
     return out

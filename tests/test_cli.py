@@ -390,6 +390,9 @@ def test_a_store_resuming_a_run_names_the_settings_it_ignores(tmp_path: Path) ->
     )
     (line,) = warnings("--scenario", str(edited))
     assert line.endswith(f"ignored: --scenario {edited} (recorded: scenario2, its contents differ)")
+    edited.write_text(edited.read_text().replace("copies = 4", "budget = 9"))  # its budget alone
+    (line,) = warnings("--scenario", str(edited))  # as a run created with --budget, resumed without
+    assert line.endswith(f"ignored: --scenario {edited} (recorded: scenario2 with budget 30)")
 
     foreign = tmp_path / "foreign.db"  # a table named as the store's, and another program's
     with sqlite3.connect(foreign) as con:
