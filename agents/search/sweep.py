@@ -35,8 +35,8 @@ pass had brought w1 down (to 17) and a second stop-2 pass. Asynchronous runs, de
 best-found target 281/264/273/336/never against 393/330/298/402/never (one seed on the plateau
 in both, 22.96 and 23.57), scenario 3's 78/54/32/44/24 against 79/53/32/44/25, scenario 1's
 219/180/231/241/276 against 187/205/232/241/271. The full comparison with it
-(``bench/results/compare.md``) did not confirm it on scenario 2's seeds 0-4: evaluations to its
-target 323/275/568/601/307 against 335/329/380/404/326 in the run before.
+(``git show e598535:bench/results/compare.md``) did not confirm it on scenario 2's seeds 0-4:
+evaluations to its target 323/275/568/601/307 against 335/329/380/404/326 in the run before.
 
 Before any of that, from the warm-up on, each depot's first feasible plan (as the sweep sees the
 pool) is dialled where its stops are: w2, then w1, brought down to its least feasible minute
@@ -58,7 +58,7 @@ Asynchronous runs, dev seeds 100-104, against one wait at a time at 0: scenario 
 to the best-found target 219/52/48/45/26 against 101/115/47/97/47 (median 48 against 97),
 scenario 1's 93/168/298/175/182 against 85/158/507/229/270 (finals 91.25-91.29 against
 91.24-91.34), scenario 2's 285/309/291/429/never against 293/344/337/381/never (one seed on the
-plateau in both). The full comparison with it (``bench/results/compare.md``): scenario 3's
+plateau in both). The full comparison with it (``git show 90ea6f6:bench/results/compare.md``): scenario 3's
 evaluations to its target 26 against 32 (CMA-ES 26), scenario 2's bar 1 1.01 against 1.07, and
 one scenario 2 seed converged on the plateau (22.82), which the run before had not. In lockstep,
 where a dial runs whole in its turn, two waits a round only cost evaluations (scenario 2's
