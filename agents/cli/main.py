@@ -314,24 +314,22 @@ def store_cmd(
     from population_store.service import run_store
 
     _logging()
-    cfg = _run_config(
-        run,
-        scenario,
-        time_limit,
-        budget,
-        patient_kinds,
-        population_size=population_size,
-        rounds=rounds,
-        max_evals=max_evals,
-        max_minutes=max_minutes,
-        seed=seed,
-    )
+    cfg = _command_line_config(ctx, run)
     given = _named_settings(ctx)
     raise typer.Exit(run_store(_bus(connect, listen, config), run, db, cfg, linger_s=linger_s, given=given))
 
 
 def _given(ctx: typer.Context, name: str) -> bool:
     return getattr(ctx.get_parameter_source(name), "name", None) == "COMMANDLINE"
+
+
+def _command_line_config(ctx: typer.Context, run: str) -> RunConfig:
+    """The run settings of a command (``ateams run``, ``ateams store``) as a RunConfig."""
+    p = ctx.params
+    names = ("population_size", "rounds", "max_evals", "max_minutes", "seed")
+    return _run_config(
+        run, p["scenario"], p["time_limit"], p["budget"], p["patient_kinds"], **{n: p[n] for n in names}
+    )
 
 
 def _named_settings(ctx: typer.Context) -> dict[str, str]:
@@ -460,18 +458,7 @@ def run_cmd(
         raise fail(
             f"{out / 'store.sqlite'} already holds a run: continue it with --resume, or choose another --out"
         )
-    cfg = _run_config(
-        recorded.run if recorded else run or f"r{uuid.uuid4().hex[:8]}",
-        scenario,
-        time_limit,
-        budget,
-        patient_kinds,
-        population_size=population_size,
-        rounds=rounds,
-        max_evals=max_evals,
-        max_minutes=max_minutes,
-        seed=seed,
-    )
+    cfg = _command_line_config(ctx, recorded.run if recorded else run or f"r{uuid.uuid4().hex[:8]}")
     if recorded is not None:  # the command line's settings, compared to name the ones ignored
         ignored = changed_settings(cfg, recorded, _named_settings(ctx))
         if run is not None and _given(ctx, "run") and run != recorded.run:
