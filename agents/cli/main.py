@@ -248,7 +248,9 @@ def router_cmd(
     connect: ConnectOpt = [],  # noqa: B006
     config: ConfigOpt = None,
 ) -> None:
-    """Run a zenoh router (loopback by default).
+    """Run a zenoh router (loopback by default). It prints zenoh's line for each link it
+    accepts and each handshake it refuses (a wrong password, a client without the CA); RUST_LOG
+    replaces that filter.
 
     Example: ateams router --listen tcp/127.0.0.1:7447
     """
