@@ -7,10 +7,9 @@ stopped, the run going on; one that exits with 2 has bad input
 one that crashes, is killed or finds no router or store (75) is started again after a back-off
 that doubles up to a cap (and resets once it has run for a minute), unless the team's store
 has finished (on a machine without it: any of its processes but the router has, with 0):
-the run is over. The
-launcher leaves when every process is done, RUN_OVER_GRACE_S after the run is over (a process
-that never reached the store, an agent started on a run already over, is stopped), or on
-Ctrl-C / SIGTERM.
+the run is over. The launcher leaves when every process is done, RUN_OVER_GRACE_S after the
+run is over (a process that never reached the store, an agent started on a run already over,
+is stopped), or on Ctrl-C / SIGTERM.
 """
 
 from __future__ import annotations
@@ -214,10 +213,10 @@ class Launcher:
         """Whether this team's store has finished (it exits with 0 once the run has stopped),
         or, on a machine without the store, any of its processes but the router has (a worker or
         agent exits with 0 once it has heard the run stop; a SIGTERM of its own ends it with
-        TERMINATED, 143, which is not this): a
-        process that fails after that, a worker whose result came too late, is not started again
-        only to find no store and fail again (without the second rule, on a worker machine, one
-        restarted with back-off until Ctrl-C)."""
+        TERMINATED, 143, which is not this): a process that fails after that, a worker whose
+        result came too late, is not started again only to find no store and fail again
+        (without the second rule, on a worker machine, one was restarted with back-off until
+        Ctrl-C)."""
         if any(s.name == "store" for s in self.specs):
             return any(s.name == "store" and s.done and s.code == 0 for s in self.specs)
         return any(s.name != "router" and s.done and s.code == 0 for s in self.specs)
