@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import TextIO
 
 from agents.cli.errors import TERMINATED, USAGE_ERROR
-from agents.run import AGENT_KINDS, child_env, die_with_parent
+from agents.run import AGENT_KINDS, start_child
 from agents.teamfile import TeamFile
 
 HEALTHY_S = 60.0
@@ -106,19 +106,7 @@ class Launcher:
         return [sys.executable, "-m", "agents.cli.main", *s.args]
 
     def _start(self, s: Supervised) -> None:
-        log = open(self.log_dir / f"{s.name}.log", "ab") if self.log_dir else subprocess.DEVNULL  # noqa: SIM115
-        try:
-            s.proc = subprocess.Popen(
-                self.command(s),
-                stdout=log,
-                stderr=subprocess.STDOUT,
-                start_new_session=True,
-                preexec_fn=die_with_parent,
-                env=child_env(),
-            )
-        finally:
-            if log is not subprocess.DEVNULL:
-                log.close()  # the child has its own copy: one left open per start ran out of files
+        s.proc = start_child(self.command(s), self.log_dir / f"{s.name}.log" if self.log_dir else None)
         s.started_at = time.monotonic()
         self._say(f"started {s.name} (pid {s.proc.pid}){f', restart {s.restarts}' if s.restarts else ''}")
 

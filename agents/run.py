@@ -106,6 +106,28 @@ def child_env(extra: dict[str, str] | None = None) -> dict[str, str]:
     return {**CHILD_ENV_DEFAULTS, **os.environ, **(extra or {})}
 
 
+def start_child(
+    command: list[str], log: Path | None, extra_env: dict[str, str] | None = None
+) -> subprocess.Popen:
+    """Start a child of ``ateams run`` or ``ateams launch``: its output into ``log`` (appended;
+    nowhere without one), in a session of its own, ended with its parent (``die_with_parent``),
+    in ``child_env``. The parent's copy of the log is closed at once: the child has its own (a
+    benchmark's runs in one process kept each; a launcher's restarts ran out of files)."""
+    out = open(log, "ab") if log else subprocess.DEVNULL  # noqa: SIM115
+    try:
+        return subprocess.Popen(
+            command,
+            preexec_fn=die_with_parent,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            env=child_env(extra_env),
+        )
+    finally:
+        if out is not subprocess.DEVNULL:
+            out.close()
+
+
 @dataclass
 class Team:
     """The child processes of one run, stopped together."""
@@ -115,19 +137,8 @@ class Team:
     env: dict[str, str] = field(default_factory=dict)  # added to the children's environment
 
     def start(self, name: str, args: list[str]) -> subprocess.Popen:
-        out = open(self.log_dir / f"{name}.log", "ab") if self.log_dir else subprocess.DEVNULL  # noqa: SIM115
-        try:
-            p = subprocess.Popen(
-                [sys.executable, "-m", "agents.cli.main", *args],
-                preexec_fn=die_with_parent,
-                stdout=out,
-                stderr=subprocess.STDOUT,
-                start_new_session=True,
-                env=child_env(self.env),
-            )
-        finally:
-            if out is not subprocess.DEVNULL:
-                out.close()  # the child has its own copy (a benchmark's runs in one process kept each)
+        log = self.log_dir / f"{name}.log" if self.log_dir else None
+        p = start_child([sys.executable, "-m", "agents.cli.main", *args], log, self.env)
         self.procs.append((name, p))
         return p
 

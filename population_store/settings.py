@@ -36,16 +36,15 @@ def _setting_value(cfg: RunConfig, name: str, named: Collection[str]) -> Any:
     if name in _SOLVER_OPTIONS:
         return tuple(solver.get(k) for k in _SOLVER_OPTIONS[name])
     if name == "scenario":
-        overridden = {k for o in _SOLVER_OPTIONS if o in named for k in _SOLVER_OPTIONS[o]}
-        return {**cfg.scenario, "solver": {k: v for k, v in solver.items() if k not in overridden}}
+        return _less_solver_keys(cfg.scenario, [o for o in _SOLVER_OPTIONS if o in named])
     if name == "patient_kinds":
         return set(cfg.patient_kinds)
     return getattr(cfg, name)
 
 
-def _but_budget(scenario: dict[str, Any]) -> dict[str, Any]:
-    """A scenario less the solver keys a --budget or --time-limit decides."""
-    decided = {k for keys in _SOLVER_OPTIONS.values() for k in keys}
+def _less_solver_keys(scenario: dict[str, Any], options: Collection[str]) -> dict[str, Any]:
+    """A scenario less the solver keys the solver ``options`` (--budget, --time-limit) decide."""
+    decided = {k for o in options for k in _SOLVER_OPTIONS[o]}
     solver = {k: v for k, v in scenario.get("solver", {}).items() if k not in decided}
     return {**scenario, "solver": solver}
 
@@ -62,7 +61,9 @@ def changed_settings(given: RunConfig, recorded: RunConfig, named: Mapping[str, 
         if name == "scenario" and given.scenario.get("name") == was:
             # the same scenario but for its budget or time limit (a run created with a --budget
             # or --time-limit not given again): say the recorded one; else the contents changed
-            same = _but_budget(given.scenario) == _but_budget(recorded.scenario)
+            same = _less_solver_keys(given.scenario, _SOLVER_OPTIONS) == _less_solver_keys(
+                recorded.scenario, _SOLVER_OPTIONS
+            )
             was += f" with {_recorded_text(recorded, 'budget')}" if same else ", its contents differ"
         out.append(f"--{name.replace('_', '-')} {text} (recorded: {was})")
     return out
