@@ -6,6 +6,7 @@ answers a query with ``reply_err`` and drops a sample with a logged reason.
 
 from __future__ import annotations
 
+import json
 from typing import Annotated, Any, Literal, TypeVar
 
 import msgpack
@@ -174,6 +175,13 @@ class CompleteRequest(Message):
         except ValidationError as exc:
             e = exc.errors()[0]
             raise ValueError(f"{'.'.join(map(str, e['loc']))}: {e['msg']}") from None
+        # The store keeps an evaluation as JSON. Why checked here: msgpack also carries bytes and
+        # extension types, and such a field failed the store's write after the result was in
+        # its memory (the job done, the best moved): the next commit saved half of it.
+        try:
+            json.dumps(ev)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"not JSON data: {exc}") from None
         return ev
 
 

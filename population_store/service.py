@@ -9,6 +9,8 @@ logged; the store and its database carry on.
 from __future__ import annotations
 
 import logging
+import signal
+import sys
 import threading
 import time
 from collections import deque
@@ -52,6 +54,8 @@ from scenarios.model import Scenario
 
 log = logging.getLogger("ateams.store")
 RATE_WINDOW_S = 5.0
+TERM_GRACE_S = 10  # s a SIGTERM's shutdown may take, then SIGALRM ends the process
+TERMINATED = 128 + signal.SIGTERM  # 143, a shell's code for it: as every ateams process a SIGTERM ends
 LIVELINESS_TIMEOUT_S = 0.5  # a liveliness query on loopback answers in milliseconds
 
 
@@ -68,6 +72,15 @@ class StoreService:
         self.rejected = 0
         self._rate_window: deque[tuple[float, int]] = deque()  # (time, evaluations), last 5 s
         self.done = threading.Event()
+        self.closing = False  # set by ``quiesce``: every request is refused from then on
+
+    def quiesce(self) -> None:
+        """Refuse every request from now on, once the one being answered is done: then no
+        handler puts on the session while it closes. Why: zenoh's Python Session refuses to
+        close while another thread uses it (``RuntimeError: Already borrowed``, seen when a
+        SIGTERM stopped a store mid-run, whose process then hung)."""
+        with self.lock:
+            self.closing = True
 
     def serve(self) -> None:
         k = self.keys
@@ -114,7 +127,10 @@ class StoreService:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
                 msg = decode(payload, model, run=self.run)
                 with self.lock:
-                    reply = fn(msg)
+                    reply = None if self.closing else fn(msg)
+                if reply is None:
+                    query.reply_err(b"the store is stopping")
+                    return
                 query.reply(query.key_expr, encode(reply))
             except ProtocolError as exc:
                 self.rejected += 1
@@ -286,6 +302,20 @@ def run_store(
     (a 4-evaluation run took 5.1 s, 3 of them after its last process had gone). ``given``: the
     settings of ``config`` a command line gave (option name: its text), named if a resumed run's
     recorded ones differ (``changed_settings``)."""
+    terminated = threading.Event()
+    serving = False
+
+    def on_sigterm(*_: object) -> None:
+        """Before serving, leave at once (nothing held); once serving, let the loop finish its
+        tick and close the database, then leave with TERMINATED. The alarm (its default action
+        ends the process) bounds a close that hangs, as ``agents.process.exit_on_sigterm``
+        does: a dead parent's SIGTERM has no SIGKILL behind it."""
+        signal.alarm(TERM_GRACE_S)
+        terminated.set()
+        if not serving:
+            sys.exit(TERMINATED)
+
+    signal.signal(signal.SIGTERM, on_sigterm)
     created = not Path(db).exists()
     store = SqliteStore.create_or_open(db, config)
     if store.config.run != run:
@@ -308,22 +338,30 @@ def run_store(
                     f.unlink(missing_ok=True)
             return 2
         svc = StoreService(session, store, run)
-        svc.serve()
-        log.info("store serving run %s from %s (%d evaluated)", run, db, store.evaluated)
-        if store.stopped:
-            log.warning(
-                "run %s stopped already (%s): nothing to do; a new run needs another database or run id",
-                run,
-                store.stop_reason,
-            )
-        stopped_at = None
-        while True:
-            stats = svc.tick()
-            if stats.stopped:
-                stopped_at = stopped_at or time.monotonic()
-                waited = time.monotonic() - stopped_at
-                if waited >= linger_s or (waited > 0 and not svc.others_alive()):
-                    break
-            time.sleep(0.25)
-    store.close()
+        serving = True
+        try:
+            svc.serve()
+            log.info("store serving run %s from %s (%d evaluated)", run, db, store.evaluated)
+            if store.stopped:
+                log.warning(
+                    "run %s stopped already (%s): nothing to do; a new run needs another database or run id",
+                    run,
+                    store.stop_reason,
+                )
+            stopped_at = None
+            while not terminated.is_set():
+                stats = svc.tick()
+                if stats.stopped:
+                    stopped_at = stopped_at or time.monotonic()
+                    waited = time.monotonic() - stopped_at
+                    if waited >= linger_s or (waited > 0 and not svc.others_alive()):
+                        break
+                terminated.wait(0.25)
+        finally:  # Ctrl-C too
+            svc.quiesce()
+    with svc.lock:  # the session is closed: a request begun before it finishes first
+        store.close()
+    if terminated.is_set():
+        log.info("store stopped by a SIGTERM: run %s kept in %s (`ateams store` again resumes it)", run, db)
+        return TERMINATED
     return 0

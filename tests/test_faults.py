@@ -76,6 +76,33 @@ def test_store_killed_and_restarted_resumes_everything(cluster: Cluster) -> None
     assert json.loads(state[0])["seq"] >= seq_before + (len(keys) - len(archived))
 
 
+def test_a_store_a_sigterm_stops_leaves_with_143_and_a_restarted_one_resumes(cluster: Cluster) -> None:
+    """``kill`` or ``systemctl stop`` of the store: it ends its tick, closes its database and
+    leaves with 143, as the router, workers and agents do (it used to die of the signal, -15,
+    which ``ateams launch`` restarted like a crash); nothing acknowledged is lost, and a store
+    started again serves the run on."""
+    from agents.cli.errors import TERMINATED
+    from population_store.service import TERMINATED as STORE_TERMINATED
+
+    assert STORE_TERMINATED == TERMINATED  # the store's own copy (it does not import the CLI)
+    keys = cluster.submit(8)
+    cluster.start_worker("a", "sleep:0.3")
+    wait_for(lambda: len(cluster.db_rows("SELECT key FROM archive")) >= 2, 60, "2 results")
+    store = cluster.procs["store"]
+    sent = time.monotonic()
+    store.send_signal(signal.SIGTERM)
+    assert store.wait(10) == TERMINATED
+    assert time.monotonic() - sent < 3  # a tick, not a linger or a timeout
+    assert "store stopped by a SIGTERM: run" in (cluster.root / "store.log").read_text()
+    archived = dict(cluster.db_rows("SELECT key, evaluation FROM archive"))
+    assert len(archived) >= 2
+    cluster.start_store()
+    cluster.wait_all_done(keys, 90)
+    cluster.check_consistent(keys)
+    after = dict(cluster.db_rows("SELECT key, evaluation FROM archive"))
+    assert all(after[k] == v for k, v in archived.items())
+
+
 def test_router_restart_everyone_reconnects(cluster: Cluster) -> None:
     keys = cluster.submit(12)
     cluster.start_worker("a", "sleep:0.3")
@@ -345,6 +372,10 @@ def test_forged_results_and_names_are_refused_and_the_run_survives(cluster: Clus
         ({**good, "feasible": "false"}, "feasible: Input should be a valid boolean"),
         ({**good, "objective_min": math.nan}, "objective_min: Input should be a finite number"),
         ({k: v for k, v in good.items() if k != "total_time_min"}, "total_time_min: Field required"),
+        # Past the summary's fields: what the store could not write as JSON once it had taken it.
+        ({**good, "route": b"\x00"}, "not JSON data: Object of type bytes is not JSON serializable"),
+        # (an extension type arrives as a (code, bytes) pair: its bytes are what JSON refuses)
+        ({**good, "dropped": [msgpack.ExtType(5, b"x")]}, "not JSON data: Object of type bytes"),
     ]
     for evaluation, reason in forged:
         raw = {"v": 1, "run": cluster.run, "worker": "forger", "job_id": lease.job.job_id, "key": key}
