@@ -89,7 +89,10 @@ def process_specs(team: TeamFile) -> list[Supervised]:
         specs.append(Supervised("store", args))
     for kind in AGENT_KINDS:
         for i in range(getattr(team.agents, kind)):
-            specs.append(Supervised(f"{kind}{i}", ["agent", kind, *bus]))
+            # Numbered where the store is: another machine's agents of a kind would repeat them
+            # (every machine's first would be 0); there each draws numbers of its own.
+            numbered = ["--instance", str(i)] if team.store else []
+            specs.append(Supervised(f"{kind}{i}", ["agent", kind, *numbered, *bus]))
     for i in range(team.worker_count):
         specs.append(Supervised(f"worker{i}", ["worker", "--evaluator", team.evaluator, *bus]))
     return specs

@@ -224,17 +224,28 @@ class BusContext:
 
 
 def run_agent(
-    opts: BusOptions, run: str, kind: str, agent_id: str | None = None, seed: int | None = None
+    opts: BusOptions,
+    run: str,
+    kind: str,
+    agent_id: str | None = None,
+    seed: int | None = None,
+    instance: int | None = None,
 ) -> int:
-    """Start one agent of ``kind``; it joins a running search and leaves when it stops."""
+    """Start one agent of ``kind``; it joins a running search and leaves when it stops.
+    ``instance`` (``make_agent``): ``ateams run`` and ``ateams launch`` number the agents of a
+    kind; one attached by hand without it draws numbers of its own, unless a ``seed`` is given
+    (then instance 0: what that seed repeats)."""
     exit_on_sigterm()
-    agent_id = agent_id or f"{kind}-{os.getpid()}-{uuid.uuid4().hex[:4]}"
+    uid = uuid.uuid4().hex
+    agent_id = agent_id or f"{kind}-{os.getpid()}-{uid[:4]}"
+    if instance is None:
+        instance = 0 if seed is not None else 1 + int(uid[4:12], 16)
     with open_session(opts) as session:
         ctx = BusContext(session, run, kind, agent_id, seed if seed is not None else 0)
         base_seed = ctx.config.seed if seed is None else seed
-        agent, ctx.rng = make_agent(kind, base_seed, ctx.config)
+        agent, ctx.rng = make_agent(kind, base_seed, ctx.config, instance)
         ctx.priority = getattr(agent, "priority", 0)
-        log.info("%s joined run %s", agent_id, run)
+        log.info("%s joined run %s (seed %d, instance %d)", agent_id, run, base_seed, instance)
         try:
             while True:
                 try:

@@ -199,7 +199,7 @@ def run_team(
         for i in range(workers):
             team.start(f"worker{i}", ["worker", "--evaluator", evaluator, *bus])
         for kind in agent_kinds:
-            team.start(kind, ["agent", kind, *bus])
+            team.start(kind, ["agent", kind, "--instance", "0", *bus])
 
         def router_gone() -> str | None:
             code = router.poll()

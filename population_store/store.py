@@ -46,6 +46,7 @@ PATIENCE_BOUND = 5  # rounds of every evaluation, per round of the counted ones,
 # a team of patient agents alone would otherwise never converge. Not measured in a comparison:
 # there two scenario 3 runs went 790 and 800 evaluations past their last new best (the others at
 # most 527), so it would have ended those sooner, after their final best
+LEASE_MARGIN_S = 30.0  # a wall-time solve's lease: its limit and this (model building, a busy machine)
 CLOCK_SAVE_S = 1.0  # the store's clock is saved at least this often while it runs (check_stop)
 
 
@@ -128,6 +129,18 @@ class MemoryStore:
 
     # -- queries ---------------------------------------------------------------------
     @property
+    def lease_s(self) -> float:
+        """How long a worker holds a job: the run's ``lease_s``, or, where the inner solver runs
+        to a wall-time limit, that limit and LEASE_MARGIN_S more if longer. Why: with a 45 s
+        limit every job's 30 s lease ran out while its worker, alive, was still solving, and a
+        second worker solved it again (a review's finding). A deterministic solve is bounded by
+        its budget, not a time, and takes well under a second at the scenarios' budgets."""
+        solver = self.config.scenario.get("solver", {})
+        if solver.get("mode") == "wall_time":
+            return max(self.config.lease_s, float(solver.get("time_limit_s", 0.0)) + LEASE_MARGIN_S)
+        return self.config.lease_s
+
+    @property
     def evaluated(self) -> int:
         return len(self.archive)
 
@@ -206,7 +219,7 @@ class MemoryStore:
         self.served[job.agent] = self.leases
         self.leases += 1
         job.status, job.worker = "leased", worker
-        job.lease_until = now + self.config.lease_s
+        job.lease_until = now + self.lease_s
         job.attempt += 1
         self._save_job(job)
         self._commit()

@@ -296,6 +296,28 @@ sys.exit(code)
     return r.returncode, r.stdout + r.stderr, float(r.stdout.split("took ")[1].split()[0])
 
 
+def test_a_team_files_agents_of_a_kind_are_numbered_where_the_store_is() -> None:
+    """Two NMs of one run and seed drew the same numbers and built the same simplex (every plan
+    of the second a duplicate): where the store is, the launcher numbers a kind's agents; on
+    another machine (``deploy/improvers.toml``) it does not, so each draws numbers of its own
+    rather than repeat the home machine's first."""
+    from agents.launch import process_specs
+    from agents.teamfile import TeamFile
+
+    def instances(data: dict) -> list[list[str]]:
+        specs = process_specs(TeamFile.model_validate(data))
+        return [
+            s.args[s.args.index("--instance") :][:2] if "--instance" in s.args else []
+            for s in specs
+            if s.args[0] == "agent" and s.args[1] == "nm"
+        ]
+
+    agents = {"nm": 2, "ga": 0, "compass": 0, "sweep": 0, "constructor": 0, "destroyer": 0}
+    home = {"store": {"db": "x.sqlite"}, "run": {"id": "x"}, "agents": agents}
+    assert instances(home) == [["--instance", "0"], ["--instance", "1"]]
+    assert instances({"run": {"id": "x"}, "agents": agents}) == [[], []]
+
+
 @pytest.mark.parametrize(("kinds", "flag"), [(None, "sweep"), (["nm", "sweep"], "nm,sweep"), ([], "none")])
 def test_a_team_files_patient_kinds_reach_its_stores_command(kinds: list[str] | None, flag: str) -> None:
     """The store is the process that counts the rounds: it is started with the file's

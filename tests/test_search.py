@@ -101,6 +101,83 @@ def runs_out_of_work(agent: object, ctx: FakeContext, steps: int, idle: int) -> 
     return False
 
 
+def test_agents_of_one_kind_in_one_run_draw_numbers_of_their_own() -> None:
+    """``make_agent``'s instance: 0 draws what the seed always drew (a seeded run repeats), each
+    other instance numbers of its own, for the agent's generator and its constructor's seed (two
+    constructors proposed the same Latin hypercube, two NMs the same simplex)."""
+    from agents.search import make_agent
+    from population_store.protocol import RunConfig
+
+    cfg = RunConfig(run="r", scenario=load_scenario("scenario1").model_dump(mode="json"), seed=7)
+    draws = {i: make_agent("nm", 7, cfg, i)[1].random(4).tolist() for i in (0, 1, 2)}
+    assert draws[0] == np.random.default_rng([7, sum(map(ord, "nm"))]).random(4).tolist()
+    assert draws[0] != draws[1] != draws[2] != draws[0]
+    assert make_agent("nm", 7, cfg, 1)[1].random(4).tolist() == draws[1]  # an instance repeats too
+    space = ParamSpace.of(load_scenario("scenario1"))
+    firsts = []
+    for i in (0, 1):
+        agent, rng = make_agent("constructor", 7, cfg, i)
+        ctx = FakeContext(space, lambda x: (1.0, True), rng=rng)
+        agent.step(ctx)
+        firsts.append(ctx.asked)
+    assert firsts[0] and firsts[1] and firsts[0] != firsts[1]
+
+
+def test_a_nelder_mead_simplex_from_a_bound_spans_every_gene() -> None:
+    """A start at a wait's bound (scenario 2's plateau has w2 = 2): every vertex differs from the
+    start in its own gene, so the simplex is not flat in any (a step out of the box clipped back
+    to the start made two vertices equal there, and that gene could never move)."""
+    from agents.search.nelder_mead import inward
+
+    low, high = np.zeros(3), np.full(3, 10.0)
+    x0 = np.array([0.0, 5.0, 10.0])
+    steps = inward(x0, np.array([-1.0, 2.0, 3.0]), low, high)
+    assert steps.tolist() == [1.0, 2.0, -3.0]
+    simplex = np.clip(np.vstack([x0, x0 + np.diag(steps)]), low, high)
+    assert all(simplex[i + 1, i] != x0[i] for i in range(3))
+    # The agent: from a plan at w2's least, every polish asks plans with another w2 (on the code
+    # before, about half of these seeds' polishes asked w2 = 2 alone).
+    space = ParamSpace.of(load_scenario("scenario2"))
+    lo, hi = space.road_bounds()
+    start = space.from_road(np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, 20.0, lo[3], 1.0]))
+    for seed in range(8):
+        ctx = FakeContext(space, lambda x: (float(sum(x[:6])), True), rng=np.random.default_rng(seed))
+        ctx.members = {"s": member("s", start, 50.0)}
+        NelderMeadImprover().step(ctx)
+        assert {space.to_road(x)[3] for x in ctx.asked} != {lo[3]}, f"seed {seed}: w2 never moved"
+
+
+def test_a_compass_polish_with_both_stops_held_in_place_ends_and_idles() -> None:
+    """Sections of zero length are legal (``orders = [k, k]``): the stops cannot move, their
+    steps are 0. A polish from a plan at both waits' longest, every neighbour worse, stalls
+    once the waits' steps are below a minute, and the compass then idles (waits) with nothing
+    left to polish, where it used to halve steps for ever without evaluating or waiting."""
+    from agents.search.compass import CompassImprover
+    from scenarios.model import StopRange
+
+    sc = load_scenario("scenario3")
+    held = {f"stop{i}": StopRange(branch=r.branch, orders=(1, 1)) for i, r in ((1, sc.stop1), (2, sc.stop2))}
+    space = replace(ParamSpace.of(sc.model_copy(update=held)), scenario=None)
+    lo, hi = space.road_bounds()
+    start = space.from_road(np.array([lo[0], lo[1], hi[2], hi[3], 1.0]))
+
+    class Waiting(FakeContext):
+        waits = 0
+
+        def wait_for_change(self, timeout_s: float) -> None:
+            self.waits += 1
+
+    ctx = Waiting(space, lambda x: (100.0, True))
+    ctx.members = {"s": member("s", start, 1.0)}
+    compass = CompassImprover()
+    for _ in range(300):
+        compass.step(ctx)
+        if ctx.waits:
+            break
+    assert ctx.waits, f"the compass never idled ({len(ctx.asked)} evaluations asked)"
+    assert 0 < len(ctx.asked) < 100
+
+
 def sweeper() -> StopSweepImprover:
     """A sweep whose depots are all dialled and scouted already: the tests of the sweep itself."""
     agent = StopSweepImprover()

@@ -65,6 +65,24 @@ def test_leases_are_exclusive_and_expire(make) -> None:
     assert again is not None and again.key == "k1" and again.attempt == 2
 
 
+def test_a_wall_time_solve_longer_than_the_lease_keeps_its_job(make) -> None:
+    """With a 45 s inner time limit a job's 30 s lease ran out while its worker, alive, was still
+    solving, and a second worker solved it again: the lease is the limit and a margin where that
+    is longer; a deterministic run (its solve bounded by a budget) keeps the run's lease."""
+    from population_store.store import LEASE_MARGIN_S
+
+    s = make(lease_s=30.0)
+    s.config = s.config.model_copy(
+        update={"scenario": {"solver": {"mode": "wall_time", "time_limit_s": 45.0}}}
+    )
+    s.submit("a", "ga", [("k1", [1.0])])
+    assert s.lease("w1", now=0.0) is not None
+    assert s.lease("w2", now=31.0) is None  # w1 still holds it: 45 s of solving
+    again = s.lease("w2", now=45.0 + LEASE_MARGIN_S + 0.1)
+    assert again is not None and again.attempt == 2  # a hung worker's job still goes round
+    assert make(lease_s=2.0).lease_s == 2.0  # deterministic: the run's own
+
+
 def test_urgent_jobs_are_leased_first_then_in_submission_order(make) -> None:
     s = make()
     s.submit("g", "ga", [("k1", [1.0]), ("k2", [2.0]), ("k3", [3.0])])

@@ -368,6 +368,14 @@ def agent_cmd(
     listen: ListenOpt = [],  # noqa: B006
     config: ConfigOpt = None,
     seed: Annotated[int | None, typer.Option(min=0, help="default: the run's seed")] = None,
+    instance: Annotated[
+        int | None,
+        typer.Option(
+            min=0,
+            help="which agent of its kind in the run (0 draws the seed's own random numbers); "
+            "default: 0 with --seed, else numbers of its own",
+        ),
+    ] = None,
 ) -> None:
     """Start one agent; started while a search runs, it attaches to it.
 
@@ -379,7 +387,7 @@ def agent_cmd(
     if kind not in AGENTS:
         raise fail(f"unknown agent kind {kind!r}: use one of {', '.join(AGENTS)}")
     _logging()
-    raise typer.Exit(run_agent(_bus(connect, listen, config), run, kind, seed=seed))
+    raise typer.Exit(run_agent(_bus(connect, listen, config), run, kind, seed=seed, instance=instance))
 
 
 _RUN_SETTINGS = (

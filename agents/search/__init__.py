@@ -28,9 +28,16 @@ AGENTS: dict[str, Callable[[int], Agent]] = {
 }
 
 
-def make_agent(kind: str, seed: int, config: RunConfig) -> tuple[Agent, np.random.Generator]:
+def make_agent(
+    kind: str, seed: int, config: RunConfig, instance: int = 0
+) -> tuple[Agent, np.random.Generator]:
     """An agent of ``kind`` set up for the run, and the random generator its context gets:
-    one recipe for the bus process and the lockstep team, so both draw the same numbers."""
+    one recipe for the bus process and the lockstep team, so both draw the same numbers.
+    ``instance`` tells apart agents of one kind in one run: instance 0 draws the seed's own
+    numbers, another one numbers of its own. Why: two NMs of one seed built the same simplex
+    from the same start, every plan of the second a duplicate (a review's finding)."""
+    if instance:
+        seed = int(np.random.SeedSequence([seed, instance]).generate_state(1)[0])
     agent = AGENTS[kind](seed)
     if hasattr(agent, "configure"):
         agent.configure(config)

@@ -144,7 +144,11 @@ class Polish:
         since the last move, or every step below its least."""
         if self.pending:
             return False
-        return self.spent >= MAX_EVALS or bool(np.all(self.steps < self.least - 1e-12))
+        # A gene with nothing to step (a stop held in place: a section of zero length) counts
+        # as below its least: its step, 0, was never below 0, and a polish with no other
+        # neighbour never stalled (its steps halved for ever, evaluating nothing; a review's find).
+        fixed = self.first <= 0
+        return self.spent >= MAX_EVALS or bool(np.all((self.steps < self.least - 1e-12) | fixed))
 
     def may_walk(self) -> bool:
         """A stalled polish walks the plateau once, and again only after an improvement."""

@@ -104,6 +104,7 @@ class NelderMeadImprover:
         x0 = np.array(best.params[:DEPOT])
         span = space.span[:DEPOT]
         steps = rng.choice([-1.0, 1.0], DEPOT) * SIMPLEX_SCALE * span * rng.uniform(0.5, 1.5, DEPOT)
+        steps = inward(x0, steps, space.low[:DEPOT], space.high[:DEPOT])
         simplex = np.vstack([x0, x0 + np.diag(steps)])
         simplex = np.clip(simplex, space.low[:DEPOT], space.high[:DEPOT])
 
@@ -132,6 +133,15 @@ class NelderMeadImprover:
             polish(
                 f, simplex, [penalised(best), *f(list(simplex[1:]))], space.low[:DEPOT], space.high[:DEPOT]
             )
+
+
+def inward(x0: np.ndarray, steps: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """``steps`` from ``x0``, each turned round where it would leave the bounds. Why: a step out
+    of the box clipped back to ``x0``'s own value, and a simplex with two vertices equal in a
+    gene never moves that gene (every move is a combination of vertices): from a wait at its
+    bound, as scenario 2's plateau plans are (w2 = 2), half the polishes could not change it."""
+    out = (x0 + steps > high) | (x0 + steps < low)
+    return np.where(out, -steps, steps)
 
 
 def polish(
