@@ -82,7 +82,9 @@ def evaluate_cmd(
         ),
     ] = None,
     objective: Annotated[str | None, typer.Option(help="gap (default) or mission_time")] = None,
-    copies: Annotated[int | None, typer.Option(help="recharge copies per depot and stop")] = None,
+    copies: Annotated[
+        int | None, typer.Option(help="recharge copies per depot and stop (default: the scenario's, 6)")
+    ] = None,
     json_out: Annotated[Path | None, typer.Option("--json", help="write the evaluation here")] = None,
     route: Annotated[bool, typer.Option(help="also print the UAV route node by node")] = False,
     plot: Annotated[
@@ -195,7 +197,9 @@ PatientOpt = Annotated[
 ]
 # Options that several commands share, declared once.
 ScenarioOpt = Annotated[str, typer.Option(help="a built-in name or a .toml/.json file")]
-WorkersOpt = Annotated[int, typer.Option(min=1, help="evaluation workers (default: cores)")]
+WorkersOpt = Annotated[
+    int, typer.Option(min=1, help="evaluation workers (default: this machine's cores)", show_default=False)
+]
 TimeLimitOpt = Annotated[
     float | None, typer.Option("--time-limit", help="inner solver wall time (s); not with --budget")
 ]
@@ -654,7 +658,7 @@ def certs_cmd(
     out: Annotated[Path, typer.Argument(help="where to write the files")],
     host: Annotated[list[str], typer.Option(help="DNS name(s) of the router")] = ["localhost"],  # noqa: B006
     ip: Annotated[list[str], typer.Option(help="IP address(es) of the router")] = ["127.0.0.1"],  # noqa: B006
-    user: str = "ateams",
+    user: Annotated[str, typer.Option(help="the user name clients authenticate with")] = "ateams",
     password: Annotated[str | None, typer.Option(help="default: a random one")] = None,
     force: Annotated[bool, typer.Option(help="replace a CA already in the folder")] = False,
 ) -> None:
@@ -699,7 +703,8 @@ def report_cmd(
     """Write report.md (the paper's Table III) and route.png, phases.png, convergence.png.
 
     Given a store's database (a run started with ateams store, even one still going), it first
-    writes the run's result.json from it.
+    writes the run's result.json from it, never over a run's own; given a folder, it takes the
+    result.json or store.sqlite in it.
 
     Example: ateams report out/result.json --out out/report
 
