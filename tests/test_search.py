@@ -1185,6 +1185,45 @@ def test_the_stop_sweep_dials_each_depots_first_feasible_plan_before_the_run_sta
     assert min(m.objective_min for m in ctx.population() if m.feasible and m.params[6] == 3.0) == 13.0
 
 
+def test_a_dial_or_scout_cut_short_by_a_silent_store_is_done_again(space: ParamSpace) -> None:
+    """A store silent for too long raises TimeoutError in the middle of a step, and the agent's
+    loop retries the step: a dial (or scout) so cut short is asked again, not taken for done
+    (the depot was marked before the work, and never dialled or scouted again)."""
+    lo, hi = space.road_bounds()
+    mid = (lo + hi) / 2
+    first = space.from_road(np.array([mid[0], mid[1], 30.0, 30.0, 2.0]))
+
+    class Silent(FakeContext):
+        silent = 1  # raise at the first batch asked once this many plans were (0: never)
+
+        def evaluate(self, candidates: list[list[float]]) -> list[Member | None]:
+            if self.silent and len(self.asked) >= self.silent:
+                self.silent = 0
+                raise TimeoutError("ateams/r/results: no answer")
+            return super().evaluate(candidates)
+
+    ctx = Silent(space, least_waits(space, w1=5, w2=8))
+    ctx.members = {"f": member("f", first, 60.0, eval_index=20)}
+    agent = StopSweepImprover()
+    with pytest.raises(TimeoutError):
+        agent.step(ctx)
+    assert 2.0 not in agent.dialled
+    agent.step(ctx)
+    best = ctx.population()[0]
+    assert list(space.to_road(best.params)[2:4]) == [5.0, 8.0]  # the dial done, from the start
+    # A scout: depot 3 has no feasible plan; the run has stalled.
+    ctx = Silent(space, lambda x: (50.0, False))  # no row of the grid feasible: a whole scout
+    ctx.members = {"f": member("f", first, 60.0), **_stalled(space, ctx.capacity)}
+    agent = StopSweepImprover()
+    agent.dialled |= {1.0, 2.0, 3.0}
+    ctx.silent = 1
+    with pytest.raises(TimeoutError):
+        agent.step(ctx)
+    assert not agent.scouted
+    agent.step(ctx)
+    assert agent.scouted == {1.0} and any(x[6] == 1.0 for x in ctx.asked)
+
+
 def recorded_rounds(ctx: FakeContext) -> list[tuple[int, int]]:
     """The batches ``ctx`` is asked to evaluate from now on, as (size, priority), in order."""
     rounds: list[tuple[int, int]] = []

@@ -1,8 +1,9 @@
 """Constructor: Latin-hypercube plans until the population holds n feasible members.
 
-A depot's niche seeds, which the destroyer keeps while that depot has no feasible plan, do not
-count: while they hold places, the constructor goes on sampling as many plans as the pool is
-short of feasible ones (a trickle of one or two a step), fresh starts for the GA. On scenario 1,
+A depot's niche seeds (the destroyer keeps each depot's best ``destroyer.NICHE`` members,
+feasible first, then the least infeasible: ``niche_keys``) that are infeasible do not count:
+while they hold places, the constructor goes on sampling as many plans as the pool is short of
+feasible ones (a trickle of one or two a step), fresh starts for the GA. On scenario 1,
 where depot 3 never yields a feasible plan and depot 1 rarely does but holds the best ones, that
 trickle is what finds depot 1 (measured: with the seeds counted as filled, 3 of 4 seeds stayed
 on depot 2). After a whole pool's worth of plans it samples two at a time: the destroyer's

@@ -67,8 +67,8 @@ def to_remove(members: list[Member], capacity: int, span: np.ndarray) -> tuple[l
     infeasible members, all but the best of each niche (same_niche; ``span`` is each gene's
     range), and the worst beyond capacity.
 
-    Infeasible members go only once the population holds enough feasible ones to refill it,
-    so the GA always has parents early on. The niches (niche_keys) are spared from both that
+    Infeasible members go only once the population holds two feasible ones (or its capacity,
+    if smaller), so the GA always has parents early on. The niches (niche_keys) are spared from both that
     and trimming to capacity: the depot decides the basin (model note), and a pool that lost a
     depot early can never come back to it.
     """

@@ -206,6 +206,11 @@ class StopSweepImprover:
                     r[gene] = ctx.space.to_road(least.params)[gene]
         except _GivesWay:
             self.dialled.discard(depot)
+        except _Stopped:
+            raise
+        except Exception:  # a store silent too long (TimeoutError): dialled again, not lost
+            self.dialled.discard(depot)
+            raise
 
     def step(self, ctx: Context) -> None:
         pop = ctx.population()
@@ -254,6 +259,15 @@ class StopSweepImprover:
         and points at most SCOUT_KM apart (a grid of cell centres 0.6 km apart missed it in a
         trial run, dev seed 102): both were chosen knowing the needle."""
         self.scouted.add(depot)
+        try:
+            self._scout(depot, ctx)
+        except _Stopped:
+            raise
+        except Exception:  # a store silent too long (TimeoutError): scouted again, not lost
+            self.scouted.discard(depot)
+            raise
+
+    def _scout(self, depot: float, ctx: Context) -> None:
         lo, hi = ctx.space.road_bounds()
         for s1 in self.scout_positions(lo[0], hi[0]):
             row = []
