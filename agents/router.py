@@ -12,7 +12,7 @@ import zenoh
 
 from agents.cli.errors import USAGE_ERROR
 from agents.process import exit_on_sigterm
-from population_store.bus import BusOptions, open_session
+from population_store.bus import DEFAULT_ROUTER, BusOptions, open_session
 
 log = logging.getLogger("ateams.router")
 
@@ -43,7 +43,7 @@ def run_router(opts: BusOptions) -> int:
         os.environ.setdefault("NO_COLOR", "1")  # zenoh colours its lines, also into a log file
     zenoh.init_log_from_env_or(ZENOH_LOG)
     router = BusOptions(opts.connect, opts.listen, opts.config_file, mode="router")
-    where = ", ".join(opts.listen) or "the config's endpoints"
+    where = ", ".join(opts.listen) or ("the config's endpoints" if opts.config_file else DEFAULT_ROUTER)
     try:
         session = open_session(router, deadline_s=BIND_DEADLINE_S)
     except ConnectionError as exc:

@@ -128,9 +128,8 @@ class StoreService:
                 msg = decode(payload, model, run=self.run)
                 with self.lock:
                     reply = None if self.closing else fn(msg)
-                if reply is None:
-                    query.reply_err(b"the store is stopping")
-                    return
+                if reply is None:  # stopping: no answer, so the asker takes it for a store away
+                    return  # and retries (an error reply is a refusal, not retried)
                 query.reply(query.key_expr, encode(reply))
             except ProtocolError as exc:
                 self.rejected += 1
