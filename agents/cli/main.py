@@ -746,6 +746,19 @@ def report_cmd(
         print(f"wrote {f}")
 
 
+def given_value(opts: list[str], argv: list[str]) -> str | None:
+    """The value the command line gave option ``opts`` last (``--opt V`` or ``--opt=V``), for
+    a parser's range error, which names the option and the range but not the value."""
+    value = None
+    for i, arg in enumerate(argv):
+        for opt in opts:
+            if arg == opt and i + 1 < len(argv):
+                value = argv[i + 1]
+            elif arg.startswith(f"{opt}="):
+                value = arg[len(opt) + 1 :]
+    return value
+
+
 def main() -> None:
     """The ``ateams`` command. A usage error (a bad option value, an unknown option) is one
     line on stderr with exit 2, like every other bad input, instead of a framed box."""
@@ -763,7 +776,10 @@ def main() -> None:
         else:
             ctx = getattr(exc, "ctx", None)
             where = f"ateams {ctx.command_path.removeprefix('ateams').strip()}".strip() if ctx else "ateams"
-            print(f"ateams: error: {show()} (see {where} --help)", file=sys.stderr)
+            param = getattr(exc, "param", None)
+            given = given_value(getattr(param, "opts", []), sys.argv[1:])
+            got = f" (got {given})" if given is not None else ""
+            print(f"ateams: error: {show()}{got} (see {where} --help)", file=sys.stderr)
         sys.exit(exit_code)
     except KeyboardInterrupt:
         sys.exit(130)
