@@ -7,7 +7,7 @@ workers over the bus. Reported per method and scenario: wall time (mean +- sd), 
 objective, feasible rate (of evaluated plans), and the wall time and evaluations to reach within
 1% or 1 minute (whichever is larger) of the best objective any method found on that scenario.
 
-    python -m bench.compare --quick          # scenario 3, one seed, small budgets: about a minute
+    python -m bench.compare --quick          # scenario 3, one seed, small budgets: under a minute (32 s here)
     python -m bench.compare                  # 3 scenarios x 5 seeds: about 50 min on two cores
 """
 
