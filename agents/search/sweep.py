@@ -100,7 +100,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -186,7 +186,6 @@ class StopSweepImprover:
         while depot 3's plan at 1.03, evaluated 13th, waited, and its dial found 0.03 at
         evaluation 56 (its w2 from 45 to 44)."""
         depot = m.params[DEPOT]
-        self.dialled.add(depot)
         r = ctx.space.to_road(m.params)
 
         def gives_way() -> bool:
@@ -197,20 +196,16 @@ class StopSweepImprover:
             other = self.to_dial(pop)
             return other is not None and other.objective_min < here - STALL_MIN
 
-        try:
-            for gene in (W[1], W[0]):
-                least = self.least_wait(
-                    r, gene, ctx, sweeping=False, together=DIAL_TOGETHER, gives_way=gives_way
-                )
-                if least is not None:
-                    r[gene] = ctx.space.to_road(least.params)[gene]
-        except _GivesWay:
-            self.dialled.discard(depot)
-        except _Stopped:
-            raise
-        except Exception:  # a store silent too long (TimeoutError): dialled again, not lost
-            self.dialled.discard(depot)
-            raise
+        with marked(self.dialled, depot):
+            try:
+                for gene in (W[1], W[0]):
+                    least = self.least_wait(
+                        r, gene, ctx, sweeping=False, together=DIAL_TOGETHER, gives_way=gives_way
+                    )
+                    if least is not None:
+                        r[gene] = ctx.space.to_road(least.params)[gene]
+            except _GivesWay:
+                self.dialled.discard(depot)
 
     def step(self, ctx: Context) -> None:
         pop = ctx.population()
@@ -258,27 +253,18 @@ class StopSweepImprover:
         short, so no repair or sweep has a slope to follow to it. The grid has the sections' ends
         and points at most SCOUT_KM apart (a grid of cell centres 0.6 km apart missed it in a
         trial run, dev seed 102): both were chosen knowing the needle."""
-        self.scouted.add(depot)
-        try:
-            self._scout(depot, ctx)
-        except _Stopped:
-            raise
-        except Exception:  # a store silent too long (TimeoutError): scouted again, not lost
-            self.scouted.discard(depot)
-            raise
-
-    def _scout(self, depot: float, ctx: Context) -> None:
         lo, hi = ctx.space.road_bounds()
-        for s1 in self.scout_positions(lo[0], hi[0]):
-            row = []
-            for s2 in self.scout_positions(lo[1], hi[1]):
-                if (r := self.longest_waits(np.array([s1, s2, hi[2], hi[3], depot]), ctx)) is not None:
-                    row.append(ctx.space.from_road(r))
-            results = ctx.evaluate(row) if row else []
-            if any(m is None for m in results):
-                raise _Stopped
-            if any(m.feasible for m in results if m is not None):
-                return
+        with marked(self.scouted, depot):
+            for s1 in self.scout_positions(lo[0], hi[0]):
+                row = []
+                for s2 in self.scout_positions(lo[1], hi[1]):
+                    if (r := self.longest_waits(np.array([s1, s2, hi[2], hi[3], depot]), ctx)) is not None:
+                        row.append(ctx.space.from_road(r))
+                results = ctx.evaluate(row) if row else []
+                if any(m is None for m in results):
+                    raise _Stopped
+                if any(m.feasible for m in results if m is not None):
+                    return
 
     @staticmethod
     def scout_positions(lo: float, hi: float) -> np.ndarray:
@@ -412,6 +398,22 @@ class StopSweepImprover:
             if ctx.space.over_energy_mj(with_wait(r, gene, w, ctx)) == 0:
                 return w
         return w0
+
+
+@contextlib.contextmanager
+def marked(done: set[float], depot: float) -> Iterator[None]:
+    """``depot`` in ``done`` (dialled, scouted) from the start of the work inside; taken out
+    again if that work fails but by the run's stop. Why: a store silent too long raises
+    TimeoutError mid-work, which the agent's loop retries; marked, the depot was never dialled
+    or scouted again."""
+    done.add(depot)
+    try:
+        yield
+    except _Stopped:
+        raise
+    except Exception:
+        done.discard(depot)
+        raise
 
 
 def cuts(below: int, above: int, parts: int) -> list[int]:
