@@ -229,6 +229,26 @@ def test_ga_children_in_bounds_with_integer_depot(space: ParamSpace) -> None:
     assert {x[6] for x in kids} >= parents_depots
 
 
+def test_ga_depot_changes_only_by_its_mutation_and_then_to_another_depot(
+    space: ParamSpace, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Parents all of depot 2: without the depot's mutation every child keeps depot 2, with it
+    always on none does (the Gaussian on the depot gene nudged it to 1.9 now and then, and the
+    mutation "to another depot" then drew from {2, 3})."""
+    import agents.search.ga as ga
+
+    pop = [
+        member(f"m{i}", [*space.from_unit(np.random.default_rng(i).random(7))[:6], 2.0], float(i))
+        for i in range(6)
+    ]
+    for rate, kept in ((0.0, True), (1.0, False)):
+        monkeypatch.setattr(ga, "DEPOT_MUTATION", rate)
+        ctx = FakeContext(space, lambda x: (sum(x), True))
+        ctx.members = {m.key: m for m in pop}
+        kids = GAImprover(screen=False).children(ctx.population(), ctx, n=400)
+        assert all((x[6] == 2.0) == kept for x in kids), [x[6] for x in kids]
+
+
 def test_nelder_mead_improves_from_the_best_and_holds_the_depot(space: ParamSpace) -> None:
     target = (space.low + space.high) / 2
 

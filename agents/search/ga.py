@@ -51,10 +51,14 @@ class GAImprover:
         d = hi - lo
         child = rng.uniform(lo - ALPHA * d, hi + ALPHA * d)
         child[DEPOT] = a[DEPOT] if rng.random() < 0.5 else b[DEPOT]
+        # The Gaussian moves the six real genes only: on the depot it changed it now and then
+        # past DEPOT_MUTATION, and a depot nudged below its integer made the mutation below
+        # "to another depot" pick the same one (int(1.9) is 1, the depot 2).
         mutate = rng.random(7) < MUTATION_RATE
+        mutate[DEPOT] = False
         child = child + mutate * rng.normal(0.0, MUTATION_SIGMA, 7) * space.span
         if rng.random() < DEPOT_MUTATION:
-            child[DEPOT] = rng.choice([d for d in (1, 2, 3) if d != int(child[DEPOT])])
+            child[DEPOT] = rng.choice([d for d in (1, 2, 3) if d != round(child[DEPOT])])
         return space.clip(space.reflect(child))
 
     @staticmethod
