@@ -1396,6 +1396,25 @@ def _stalled(space: ParamSpace, capacity: int) -> dict[str, Member]:
     return {"late": member("late", x, 500.0, feasible=False, dropped=3, eval_index=100 + capacity)}
 
 
+def test_a_stop_sweep_over_sections_of_zero_length_asks_no_plan_twice() -> None:
+    """Sections of zero length are legal: a stop there cannot move, and its pass has nothing to
+    ask (each of its POSITIONS points was the base's own stop, its wait searched six times)."""
+    from scenarios.model import StopRange
+
+    sc = load_scenario("scenario3")
+    held = {f"stop{i}": StopRange(branch=r.branch, orders=(1, 1)) for i, r in ((1, sc.stop1), (2, sc.stop2))}
+    space = replace(ParamSpace.of(sc.model_copy(update=held)), scenario=None)
+    lo = space.road_bounds()[0]
+    start = space.from_road(np.array([lo[0], lo[1], 20.0, 20.0, 1.0]))
+    ctx = FakeContext(space, lambda x: (x[4] + x[5], x[4] + x[5] >= 30))
+    ctx.members = {"s": member("s", start, 40.0), **_stalled(space, ctx.capacity)}
+    agent = sweeper()
+    agent.step(ctx)
+    asked = [tuple(x) for x in ctx.asked]
+    assert asked and len(asked) == len(set(asked)), asked
+    assert agent.grids == {0: 0, 1: 0}  # no pass over either stop
+
+
 def test_the_stop_sweep_waits_until_the_run_stalls(space: ParamSpace) -> None:
     """Not before the first plans, nor while the run still comes a minute nearer its best
     within a round; once it has not for a round, it sweeps."""

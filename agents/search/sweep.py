@@ -320,8 +320,11 @@ class StopSweepImprover:
 
     def sweep_stop(self, base: np.ndarray, stop: int, ctx: Context) -> Member | None:
         """``stop`` of road point ``base`` at the points of its next grid, its wait dialled
-        at each: the best feasible plan found (None if none)."""
+        at each: the best feasible plan found (None if none; at once on a section of zero
+        length, where every point is the base's own stop)."""
         lo, hi = ctx.space.road_bounds()
+        if hi[stop] <= lo[stop]:
+            return None
         grid, self.grids[stop] = self.grids[stop], self.grids[stop] + 1
         found = []
         for s in self.positions(lo[stop], hi[stop], grid):
