@@ -496,7 +496,10 @@ def test_a_team_closes_the_log_files_it_opens_for_its_children(tmp_path: Path) -
         assert all(p.wait(60) == 0 for _, p in team.procs)
     finally:
         team.stop()
-    assert [w for w in caught if issubclass(w.category, ResourceWarning)] == []
+    # Only warnings about this team's logs: the collection may also find an earlier test's
+    # leftovers (seen once in a full run), which this test is not about.
+    ours = [w for w in caught if issubclass(w.category, ResourceWarning) and str(tmp_path) in str(w.message)]
+    assert ours == []
     assert all("Usage:" in (tmp_path / f"p{i}.log").read_text() for i in range(3))
 
 
