@@ -543,6 +543,39 @@ def test_compass_polls_a_chunk_at_a_time_and_repeats_the_move_that_improved(spac
     assert hi[1] - first_of_next[1] > 2.5 * (hi[1] - moved[1])  # the step doubled
 
 
+def test_a_compass_chunk_cut_short_by_a_silent_store_is_asked_again(space: ParamSpace) -> None:
+    """A store silent too long raises TimeoutError from ``evaluate`` and the agent's loop
+    retries the step: the retry asks the chunk that was cut short, as a step without the
+    silence does (the chunk was taken off the poll before it was asked, and skipped)."""
+    from agents.search.compass import CompassImprover
+
+    lo, hi = space.road_bounds()
+    start = space.from_road(np.array([lo[0], hi[1], 20.0, 20.0, 2.0]))
+
+    def flat(x: list[float]) -> tuple[float, bool]:
+        return 50.0, True
+
+    class Silent(FakeContext):
+        silent = True
+
+        def evaluate(self, candidates: list[list[float]]) -> list[Member | None]:
+            if self.silent:
+                self.silent = False
+                raise TimeoutError("ateams/r/results: no answer")
+            return super().evaluate(candidates)
+
+    asked = []
+    for ctx in (FakeContext(space, flat), Silent(space, flat)):
+        ctx.members = {"s": member("s", start, 50.0)}
+        agent = CompassImprover()
+        if isinstance(ctx, Silent):
+            with pytest.raises(TimeoutError):
+                agent.step(ctx)
+        agent.step(ctx)
+        asked.append(ctx.asked)
+    assert asked[1] == asked[0] and asked[0]
+
+
 def test_baseline_runs_whole_generations_keeps_elites_then_stops(space: ParamSpace) -> None:
     from agents.search.baseline import BaselineGA
 

@@ -507,8 +507,10 @@ class CompassImprover:
             if not p.pending:
                 p.steps = p.steps / 2
                 return
-        chunk, p.pending = p.pending[:CHUNK], p.pending[CHUNK:]
+        chunk = p.pending[:CHUNK]
         results = ctx.evaluate([space.from_road(y) for y in chunk])
+        p.pending = p.pending[CHUNK:]  # once asked: a store silent too long raises, and the
+        # agent's loop retries the step, which would have skipped the chunk (a review's finding)
         p.spent += len(chunk)
         p.spent_all += len(chunk)
         keys = [_key(m) for m in results]
