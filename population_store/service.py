@@ -105,7 +105,8 @@ class StoreService:
         self._release_absent_workers()
 
     def _release_absent_workers(self) -> None:
-        """On (re)start: a job leased to a worker that is not online goes back to the queue."""
+        """On (re)start: a job leased to a worker that is not online goes back to the queue, one
+        leased to a worker online has a lease from now (``MemoryStore.relet``)."""
         replies = self.session.liveliness().get(f"{self.keys.root}/alive/worker/*", timeout=2.0)
         online = {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok is not None}
         with self.lock:
@@ -113,6 +114,7 @@ class StoreService:
             for worker in holders:
                 n = self.store.release_worker(worker)
                 log.warning("worker %s is not online: %d job(s) back in the queue", worker, n)
+            self.store.relet(online, time.time())
 
     # -- request plumbing ----------------------------------------------------------------
     def _publish(self, key: str, payload: bytes) -> None:

@@ -239,6 +239,20 @@ class MemoryStore:
         self._commit()
         return True
 
+    def relet(self, workers: set[str], now: float) -> int:
+        """A lease from ``now`` for every job leased to one of ``workers``: a restarted store's
+        online workers, whose leases may have run out while it was away; each is still solving
+        its job or offering the result, and would otherwise see it solved again elsewhere."""
+        n = 0
+        for job in self.jobs.values():
+            if job.status == "leased" and job.worker in workers:
+                job.lease_until = now + self.lease_s
+                self._save_job(job)
+                n += 1
+        if n:
+            self._commit()
+        return n
+
     def expire_leases(self, now: float) -> int:
         self._seen(now)
         n = 0

@@ -81,6 +81,18 @@ def test_a_renewed_lease_holds_its_job_for_its_worker_only(make) -> None:
     assert not s.renew(job.job_id, "w2", now=21.0)
 
 
+def test_a_restarted_stores_online_workers_keep_their_jobs_a_lease_from_now(make) -> None:
+    """Leases that ran out while the store was away: those of workers online are let again from
+    the restart (each worker still solves or offers its result), the others' left to run out."""
+    s = make(lease_s=10.0)
+    s.submit("a", "ga", [("k1", [1.0]), ("k2", [2.0])])
+    j1, j2 = s.lease("w1", now=0.0), s.lease("w2", now=0.0)
+    assert s.relet({"w1"}, now=50.0) == 1
+    again = s.lease("w3", now=55.0)  # w2's ran out at 10 s; w1's runs to 60 s
+    assert again is not None and again.job_id == j2.job_id and s.lease("w4", now=55.0) is None
+    assert s.renew(j1.job_id, "w1", now=58.0)
+
+
 def test_a_wall_time_solve_longer_than_the_lease_keeps_its_job(make) -> None:
     """With a 45 s inner time limit a job's 30 s lease ran out while its worker, alive, was still
     solving, and a second worker solved it again: the lease is the limit and a margin where that
