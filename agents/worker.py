@@ -174,7 +174,8 @@ def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: 
 
         def renew(job_id: int) -> bool:
             msg = RenewRequest(run=run, worker=worker_id, job_id=job_id)
-            return request(session, keys.renew, msg, RenewReply, timeout_s=min(5.0, every_s)).renewed
+            wait_s = min(5.0, max(1.0, every_s))  # a slow answer delays the next renewal only
+            return request(session, keys.renew, msg, RenewReply, timeout_s=wait_s).renewed
 
         keeper = LeaseKeeper(renew, every_s)
         log.info("worker %s serving run %s (%s)", worker_id, run, evaluator)

@@ -49,7 +49,7 @@ def test_a_refused_renewal_is_not_asked_again() -> None:
 
 def test_a_job_held_too_long_is_left_to_its_lease(monkeypatch: pytest.MonkeyPatch) -> None:
     """A hung solve must still lose its job: renewals end after MAX_HOLD_S."""
-    monkeypatch.setattr(lk, "MAX_HOLD_S", 0.3)
+    monkeypatch.setattr(lk, "MAX_HOLD_S", 1.0)
     store = Renewals()
     keeper = LeaseKeeper(store, every_s=0.05)
     try:
@@ -57,4 +57,4 @@ def test_a_job_held_too_long_is_left_to_its_lease(monkeypatch: pytest.MonkeyPatc
             wait_for(lambda: keeper._given_up, 10, "the keeper to give the job up")
     finally:
         keeper.close()
-    assert 1 <= len(store.calls) <= 0.3 / 0.05 + 1
+    assert 1 <= len(store.calls) <= 1.0 / 0.05 + 1
