@@ -11,9 +11,8 @@ from collections.abc import Callable
 
 import zenoh
 
-from agents.lease_keeper import LeaseKeeper
 from agents.process import exit_on_sigterm
-from population_store.bus import JOIN_S, BusOptions, Keys, open_session, request, request_retry
+from population_store.bus import JOIN_S, BusOptions, Keys, open_session, request_retry
 from population_store.protocol import (
     CompleteReply,
     CompleteRequest,
@@ -23,8 +22,6 @@ from population_store.protocol import (
     LeaseReply,
     LeaseRequest,
     ProtocolError,
-    RenewReply,
-    RenewRequest,
     RunConfig,
     decode,
 )
@@ -170,72 +167,44 @@ def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: 
 
         _sub = session.declare_subscriber(keys.control, on_control)
         _queued = session.declare_subscriber(keys.queued, lambda _s: work.set())
-        every_s = config.lease_s / 3
-
-        def renew(job_id: int) -> bool:
-            msg = RenewRequest(run=run, worker=worker_id, job_id=job_id)
-            wait_s = min(5.0, max(1.0, every_s))  # a slow answer delays the next renewal only
-            return request(session, keys.renew, msg, RenewReply, timeout_s=wait_s).renewed
-
-        keeper = LeaseKeeper(renew, every_s)
+        idle, done = 0.02, 0
+        job = None
         log.info("worker %s serving run %s (%s)", worker_id, run, evaluator)
-        try:
-            done = serve_jobs(session, keys, run, worker_id, evaluate, keeper, stop, work)
-        finally:
-            keeper.close()
+        while not stop.is_set():
+            if job is None:
+                try:
+                    lease = request_retry(
+                        session, keys.jobs, LeaseRequest(run=run, worker=worker_id), LeaseReply, stop=stop
+                    )
+                except TimeoutError:
+                    if stop.is_set():  # the run stopped and its store left while we asked
+                        break
+                    raise
+                if lease.stopped:
+                    break
+                job = lease.job
+            if job is None:
+                # Wait for the store's announcement; poll now and then in case one was lost.
+                work.wait(idle)
+                work.clear()
+                idle = min(1.0, idle * 2)
+                continue
+            idle = 0.02
+            result = evaluate_safely(evaluate, job.key, job.params)
+            req = CompleteRequest(
+                run=run, worker=worker_id, job_id=job.job_id, key=job.key, evaluation=result, lease_next=True
+            )
+            ack = deliver(session, keys, req, job.params, stop)
+            if ack is None:
+                break
+            if ack.accepted:
+                done += 1
+            else:  # a stray (a job the store no longer knows), or a result it could not record
+                log.warning("the store did not take the result of job %d (%s)", job.job_id, job.key)
+            if ack.duplicate:
+                log.info("job %d was already done elsewhere", job.job_id)
+            job = ack.next_job
+            if ack.stopped:
+                break
         log.info("worker %s: %d jobs done", worker_id, done)
     return 0
-
-
-def serve_jobs(
-    session: zenoh.Session,
-    keys: Keys,
-    run: str,
-    worker_id: str,
-    evaluate: Evaluator,
-    keeper: LeaseKeeper,
-    stop: threading.Event,
-    work: threading.Event,
-) -> int:
-    """Lease, evaluate (the lease kept meanwhile) and deliver jobs until the run stops: the
-    number done."""
-    idle, done = 0.02, 0
-    job = None
-    while not stop.is_set():
-        if job is None:
-            try:
-                lease = request_retry(
-                    session, keys.jobs, LeaseRequest(run=run, worker=worker_id), LeaseReply, stop=stop
-                )
-            except TimeoutError:
-                if stop.is_set():  # the run stopped and its store left while we asked
-                    break
-                raise
-            if lease.stopped:
-                break
-            job = lease.job
-        if job is None:
-            # Wait for the store's announcement; poll now and then in case one was lost.
-            work.wait(idle)
-            work.clear()
-            idle = min(1.0, idle * 2)
-            continue
-        idle = 0.02
-        with keeper.holding(job.job_id):
-            result = evaluate_safely(evaluate, job.key, job.params)
-        req = CompleteRequest(
-            run=run, worker=worker_id, job_id=job.job_id, key=job.key, evaluation=result, lease_next=True
-        )
-        ack = deliver(session, keys, req, job.params, stop)
-        if ack is None:
-            break
-        if ack.accepted:
-            done += 1
-        else:  # a stray (a job the store no longer knows), or a result it could not record
-            log.warning("the store did not take the result of job %d (%s)", job.job_id, job.key)
-        if ack.duplicate:
-            log.info("job %d was already done elsewhere", job.job_id)
-        job = ack.next_job
-        if ack.stopped:
-            break
-    return done

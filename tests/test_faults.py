@@ -41,23 +41,6 @@ def test_killed_worker_job_is_leased_again(cluster: Cluster) -> None:
     assert cluster.db_rows(f"SELECT attempt FROM jobs WHERE job_id = {job_id}") == [(2,)]
 
 
-@pytest.mark.parametrize("cluster", [3.0], indirect=True)
-def test_a_worker_solving_past_its_lease_keeps_the_job(cluster: Cluster) -> None:
-    """A 7 s evaluation under a 3 s lease: the worker renews it while it solves, and the idle
-    worker beside it never gets the job (before, the lease ran out and both solved it)."""
-    (key,) = cluster.submit(1)
-    a = cluster.start_worker("a", "sleep:7")
-    ((job_id, _),) = wait_for(lambda: cluster.leased_by(a.pid), 30, "worker a to lease the job")
-    b = cluster.start_worker("b", "sleep:0.1")
-    wait_for(lambda: "serving run" in (cluster.root / "b.log").read_text(), 30, "worker b to serve")
-    cluster.wait_all_done([key], 60)
-    cluster.check_consistent([key])
-    assert cluster.db_rows(f"SELECT attempt FROM jobs WHERE job_id = {job_id}") == [(1,)]  # leased once
-    assert b.poll() is None
-    log = (cluster.root / "a.log").read_text()
-    assert "already done elsewhere" not in log and "did not renew" not in log
-
-
 @pytest.mark.parametrize("cluster", [2.0], indirect=True)
 def test_hung_worker_lease_runs_out_and_its_late_result_is_a_duplicate(cluster: Cluster) -> None:
     keys = cluster.submit(4)

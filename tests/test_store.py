@@ -65,22 +65,6 @@ def test_leases_are_exclusive_and_expire(make) -> None:
     assert again is not None and again.key == "k1" and again.attempt == 2
 
 
-def test_a_renewed_lease_holds_its_job_for_its_worker_only(make) -> None:
-    """A worker still solving renews its lease (``agents/lease_keeper.py``): the job stays its
-    own a lease from the renewal; another worker, or a job done, is refused."""
-    s = make(lease_s=10.0)
-    s.submit("a", "ga", [("k1", [1.0])])
-    job = s.lease("w1", now=0.0)
-    assert not s.renew(job.job_id, "w2", now=8.0) and not s.renew(99, "w1", now=8.0)
-    assert s.renew(job.job_id, "w1", now=8.0)
-    assert s.lease("w2", now=15.0) is None  # held to 18 s, not 10
-    again = s.lease("w2", now=18.5)
-    assert again is not None and again.attempt == 2
-    assert not s.renew(job.job_id, "w1", now=19.0)  # leased again: w1's lease is gone
-    s.complete(job.job_id, "k1", _ev("k1", 5.0), now=20.0)
-    assert not s.renew(job.job_id, "w2", now=21.0)
-
-
 def test_a_restarted_stores_online_workers_keep_their_jobs_a_lease_from_now(make) -> None:
     """Leases that ran out while the store was away: those of workers online are let again from
     the restart (each worker still solves or offers its result), the others' left to run out."""
@@ -90,7 +74,8 @@ def test_a_restarted_stores_online_workers_keep_their_jobs_a_lease_from_now(make
     assert s.relet({"w1"}, now=50.0) == 1
     again = s.lease("w3", now=55.0)  # w2's ran out at 10 s; w1's runs to 60 s
     assert again is not None and again.job_id == j2.job_id and s.lease("w4", now=55.0) is None
-    assert s.renew(j1.job_id, "w1", now=58.0)
+    later = s.lease("w4", now=60.5)
+    assert later is not None and later.job_id == j1.job_id and later.attempt == 2
 
 
 def test_a_wall_time_solve_longer_than_the_lease_keeps_its_job(make) -> None:
