@@ -31,6 +31,7 @@ Not thread-safe: the service serialises calls with a lock.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from population_store.protocol import Job, Member, RunConfig, SubmitItem
@@ -229,37 +230,29 @@ class MemoryStore:
         """A lease from ``now`` for every job leased to one of ``workers``: a restarted store's
         online workers, whose leases may have run out while it was away; each is still solving
         its job or offering the result, and would otherwise see it solved again elsewhere."""
-        n = 0
-        for job in self.jobs.values():
-            if job.status == "leased" and job.worker in workers:
-                job.lease_until = now + self.lease_s
-                self._save_job(job)
-                n += 1
-        if n:
-            self._commit()
-        return n
+
+        def let(job: JobState) -> None:
+            job.lease_until = now + self.lease_s
+            self._save_job(job)
+
+        return self._each_leased(lambda j: j.worker in workers, let)
 
     def expire_leases(self, now: float) -> int:
         self._seen(now)
-        n = 0
-        for job in self.jobs.values():
-            if job.status == "leased" and job.lease_until < now:
-                self._requeue(job)
-                n += 1
-        if n:
-            self._commit()
-        return n
+        return self._each_leased(lambda j: j.lease_until < now, self._requeue)
 
     def release_worker(self, worker: str) -> int:
         """Requeue every job leased to a worker that is gone."""
-        n = 0
-        for job in self.jobs.values():
-            if job.status == "leased" and job.worker == worker:
-                self._requeue(job)
-                n += 1
-        if n:
+        return self._each_leased(lambda j: j.worker == worker, self._requeue)
+
+    def _each_leased(self, where: Callable[[JobState], bool], do: Callable[[JobState], None]) -> int:
+        """``do`` to every leased job ``where`` holds for, committed once: how many."""
+        jobs = [j for j in self.jobs.values() if j.status == "leased" and where(j)]
+        for job in jobs:
+            do(job)
+        if jobs:
             self._commit()
-        return n
+        return len(jobs)
 
     def _requeue(self, job: JobState) -> None:
         job.status, job.worker, job.lease_until = "queued", None, 0.0
