@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.evaluators import evaluate_safely, make_evaluator
 from agents.run import AGENT_KINDS, Progress, _interrupt, build_result
 from agents.search import Agent, ParamSpace, make_agent
-from agents.worker import evaluate_safely, make_evaluator
 from inner_solver import canonical_plan
 from inner_solver.plan import ParamError
 from population_store.protocol import Member, RunConfig, Stats

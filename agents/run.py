@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agents.lifetime import die_with_parent
 from population_store.bus import (
     CONNECT_ENV,
     BusOptions,
@@ -83,14 +84,6 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def die_with_parent() -> None:
-    """In the child: SIGTERM when the parent dies, even by kill -9, so no process is left behind."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 # Each child's numpy (OpenBLAS) starts a thread per core at import and would run its linear

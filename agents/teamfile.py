@@ -122,7 +122,7 @@ class TeamFile(_Section):
     @field_validator("evaluator")
     @classmethod
     def _evaluator(cls, v: str) -> str:
-        from agents.worker import check_evaluator
+        from agents.evaluators import check_evaluator
 
         return check_evaluator(v)
 

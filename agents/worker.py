@@ -1,120 +1,40 @@
-"""``ateams worker``: lease jobs, evaluate them, return each result until acknowledged."""
+"""``ateams worker``: lease jobs, evaluate them, return each result until acknowledged.
+
+The solves run in a child process (``agents/solver_process.py``); the worker waits on it, and
+every third of the lease meanwhile renews the job's lease (``renew``), so a solve longer than
+the lease is not handed to a second worker. A hung worker still loses its job: a stopped
+process renews nothing, and a solve is killed past ``solve_limit_s``."""
 
 from __future__ import annotations
 
 import logging
 import os
 import threading
-import time
 import uuid
 from collections.abc import Callable
 
 import zenoh
 
+from agents.evaluators import evaluate_safely, failed_result
 from agents.process import exit_on_sigterm
-from population_store.bus import JOIN_S, BusOptions, Keys, open_session, request_retry
+from agents.solver_process import SolverDied, SolverProcess
+from population_store.bus import JOIN_S, BusOptions, Keys, open_session, request, request_retry
 from population_store.protocol import (
     CompleteReply,
     CompleteRequest,
     ConfigRequest,
     Control,
-    EvaluationSummary,
+    Job,
     LeaseReply,
     LeaseRequest,
     ProtocolError,
+    RenewReply,
+    RenewRequest,
     RunConfig,
     decode,
 )
 
 log = logging.getLogger("ateams.worker")
-Evaluator = Callable[[str, list[float]], dict]
-
-
-def check_evaluator(spec: str) -> str:
-    """An evaluator spec, or a ValueError saying what one is: checked where it is given (the
-    CLI, a team file), since a worker that fails on it at start leaves a run with nobody to
-    evaluate."""
-    if spec in ("inner", "raise"):
-        return spec
-    if spec.startswith("sleep:"):
-        try:
-            seconds = float(spec.split(":", 1)[1])
-        except ValueError:
-            seconds = -1.0
-        if 0 <= seconds <= 3600:
-            return spec
-    raise ValueError(f"unknown evaluator {spec!r}: use inner or sleep:SECONDS (0-3600)")
-
-
-def make_evaluator(spec: str, scenario_dict: dict) -> Evaluator:
-    """``inner`` (the real solver) or ``sleep:SECONDS`` (a stand-in for transport tests:
-    it sleeps, then returns a fixed function of the parameters)."""
-    check_evaluator(spec)
-    if spec.startswith("sleep:"):
-        seconds = float(spec.split(":", 1)[1])
-
-        def fake(key: str, params: list[float]) -> dict:
-            time.sleep(seconds)
-            return {
-                "key": key,
-                "params": params,
-                "feasible": True,
-                "objective_min": round(sum(params) % 97, 3),
-                "total_time_min": 100.0,
-                "dropped": [],
-                "ugv_energy_over_mj": 0.0,
-                "stand_in": True,
-            }
-
-        return fake
-    if spec == "raise":  # for tests: an evaluator that always fails
-
-        def broken(key: str, params: list[float]) -> dict:
-            raise RuntimeError("this evaluator always fails")
-
-        return broken
-    from inner_solver import evaluate  # imported lazily: a sleeping worker stays small
-    from scenarios.model import Scenario
-
-    scenario = Scenario.model_validate(scenario_dict)
-
-    def real(key: str, params: list[float]) -> dict:
-        return evaluate(scenario, params).model_dump(mode="json")
-
-    return real
-
-
-FAILED_RANK = 10**6  # a failed evaluation ranks after every real one
-
-
-def failed_result(key: str, params: list[float], reason: str) -> dict:
-    """The result of an evaluation that did not give one: infeasible, ranked last, with why."""
-    return {
-        "key": key,
-        "params": params,
-        "feasible": False,
-        "objective_min": float(FAILED_RANK),
-        "total_time_min": float(FAILED_RANK),
-        "dropped": [],
-        "ugv_energy_over_mj": float(FAILED_RANK),
-        "reasons": [reason],
-        "failed": True,
-    }
-
-
-def evaluate_safely(evaluate: Evaluator, key: str, params: list[float]) -> dict:
-    """An evaluation that raises, or returns what the store would refuse (a NaN objective, a
-    missing field), becomes an infeasible result with the reason, recorded once, instead of
-    killing the worker (and, job after job, every worker)."""
-    try:
-        result = evaluate(key, params)
-        EvaluationSummary.model_validate(result)
-        if (result.get("solver") or {}).get("hit_safety_limit"):
-            log.warning("the solve of %s hit the wall-time guard before its budget: it may not repeat", key)
-        return result
-    except Exception as exc:
-        log.exception("evaluation of %s failed", key)
-        return failed_result(key, params, f"evaluation failed: {type(exc).__name__}: {exc}")
 
 
 def deliver(
@@ -146,6 +66,53 @@ def deliver(
             return None
 
 
+SOLVE_LIMIT_S = 600.0  # a solve is killed past this (the scenarios' take well under a second)
+
+
+def solve_limit_s(scenario: dict) -> float:
+    """How long a solve may run before it is killed: SOLVE_LIMIT_S (a deterministic solve stops
+    at its budget, or at the solver's own 60 s guard a call), or twice a wall-time limit and a
+    minute where that is longer (a wall-time solve may make several calls of its limit)."""
+    solver = scenario.get("solver") or {}
+    if solver.get("mode") == "wall_time":
+        return max(SOLVE_LIMIT_S, 2 * float(solver.get("time_limit_s") or 0.0) + 60.0)
+    return SOLVE_LIMIT_S
+
+
+class JobSolver:
+    """One job at a time solved in the worker's solver process, its lease renewed meanwhile.
+
+    A job the solver process died on is solved once more in a new one, then recorded as failed
+    with why: a plan that kills its solver each time (a crash) would otherwise be leased again
+    and again, and take down one worker after another."""
+
+    def __init__(self, solver: SolverProcess, renew: Callable[[int], bool], every_s: float) -> None:
+        self.solver, self.renew, self.every_s = solver, renew, every_s
+
+    def __call__(self, job: Job) -> dict:
+        holding = [True]
+
+        def tick() -> None:
+            if not holding[0]:
+                return
+            try:
+                holding[0] = self.renew(job.job_id)
+            except (TimeoutError, ProtocolError) as exc:  # the store away, say: the lease may run out
+                log.warning("could not renew the lease of job %d: %s", job.job_id, exc)
+                return
+            if not holding[0]:
+                log.warning("the store did not renew job %d: it is done or leased again", job.job_id)
+
+        def solve(key: str, params: list[float]) -> dict:
+            try:
+                return self.solver(key, params, tick, self.every_s)
+            except SolverDied as exc:
+                log.warning("%s: solving it once more in a new solver process", exc)
+                return self.solver(key, params, tick, self.every_s)
+
+        return evaluate_safely(solve, job.key, job.params)
+
+
 def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: str | None = None) -> int:
     exit_on_sigterm()
     worker_id = worker_id or f"w{os.getpid()}-{uuid.uuid4().hex[:4]}"
@@ -153,58 +120,76 @@ def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: 
     with open_session(opts) as session:
         _token = session.liveliness().declare_token(keys.alive("worker", worker_id))
         config = request_retry(session, keys.config, ConfigRequest(run=run), RunConfig, JOIN_S)
-        evaluate = make_evaluator(evaluator, config.scenario)
-        stop = threading.Event()
-        work = threading.Event()  # set when the store announces new jobs, or the run stops
+        solver = SolverProcess(evaluator, config.scenario, solve_limit_s(config.scenario))
+        try:
+            every_s = config.lease_s / 3
 
-        def on_control(sample: zenoh.Sample) -> None:
-            try:
-                decode(sample.payload.to_bytes(), Control, run=run)
-                stop.set()
-                work.set()
-            except ProtocolError as exc:
-                log.warning("dropped a control sample: %s", exc)
+            def renew(job_id: int) -> bool:
+                msg = RenewRequest(run=run, worker=worker_id, job_id=job_id)
+                wait_s = min(5.0, max(1.0, every_s))  # a slow answer delays the next renewal only
+                return request(session, keys.renew, msg, RenewReply, timeout_s=wait_s).renewed
 
-        _sub = session.declare_subscriber(keys.control, on_control)
-        _queued = session.declare_subscriber(keys.queued, lambda _s: work.set())
-        idle, done = 0.02, 0
-        job = None
-        log.info("worker %s serving run %s (%s)", worker_id, run, evaluator)
-        while not stop.is_set():
-            if job is None:
-                try:
-                    lease = request_retry(
-                        session, keys.jobs, LeaseRequest(run=run, worker=worker_id), LeaseReply, stop=stop
-                    )
-                except TimeoutError:
-                    if stop.is_set():  # the run stopped and its store left while we asked
-                        break
-                    raise
-                if lease.stopped:
-                    break
-                job = lease.job
-            if job is None:
-                # Wait for the store's announcement; poll now and then in case one was lost.
-                work.wait(idle)
-                work.clear()
-                idle = min(1.0, idle * 2)
-                continue
-            idle = 0.02
-            result = evaluate_safely(evaluate, job.key, job.params)
-            req = CompleteRequest(
-                run=run, worker=worker_id, job_id=job.job_id, key=job.key, evaluation=result, lease_next=True
-            )
-            ack = deliver(session, keys, req, job.params, stop)
-            if ack is None:
-                break
-            if ack.accepted:
-                done += 1
-            else:  # a stray (a job the store no longer knows), or a result it could not record
-                log.warning("the store did not take the result of job %d (%s)", job.job_id, job.key)
-            if ack.duplicate:
-                log.info("job %d was already done elsewhere", job.job_id)
-            job = ack.next_job
-            if ack.stopped:
-                break
+            log.info("worker %s serving run %s (%s)", worker_id, run, evaluator)
+            done = serve_jobs(session, keys, run, worker_id, JobSolver(solver, renew, every_s))
+        finally:
+            solver.close()
         log.info("worker %s: %d jobs done", worker_id, done)
     return 0
+
+
+def serve_jobs(
+    session: zenoh.Session, keys: Keys, run: str, worker_id: str, solve: Callable[[Job], dict]
+) -> int:
+    """Lease, solve and deliver jobs until the run stops: the number done."""
+    stop = threading.Event()
+    work = threading.Event()  # set when the store announces new jobs, or the run stops
+
+    def on_control(sample: zenoh.Sample) -> None:
+        try:
+            decode(sample.payload.to_bytes(), Control, run=run)
+            stop.set()
+            work.set()
+        except ProtocolError as exc:
+            log.warning("dropped a control sample: %s", exc)
+
+    _sub = session.declare_subscriber(keys.control, on_control)
+    _queued = session.declare_subscriber(keys.queued, lambda _s: work.set())
+    idle, done = 0.02, 0
+    job = None
+    while not stop.is_set():
+        if job is None:
+            try:
+                lease = request_retry(
+                    session, keys.jobs, LeaseRequest(run=run, worker=worker_id), LeaseReply, stop=stop
+                )
+            except TimeoutError:
+                if stop.is_set():  # the run stopped and its store left while we asked
+                    break
+                raise
+            if lease.stopped:
+                break
+            job = lease.job
+        if job is None:
+            # Wait for the store's announcement; poll now and then in case one was lost.
+            work.wait(idle)
+            work.clear()
+            idle = min(1.0, idle * 2)
+            continue
+        idle = 0.02
+        result = solve(job)
+        req = CompleteRequest(
+            run=run, worker=worker_id, job_id=job.job_id, key=job.key, evaluation=result, lease_next=True
+        )
+        ack = deliver(session, keys, req, job.params, stop)
+        if ack is None:
+            break
+        if ack.accepted:
+            done += 1
+        else:  # a stray (a job the store no longer knows), or a result it could not record
+            log.warning("the store did not take the result of job %d (%s)", job.job_id, job.key)
+        if ack.duplicate:
+            log.info("job %d was already done elsewhere", job.job_id)
+        job = ack.next_job
+        if ack.stopped:
+            break
+    return done

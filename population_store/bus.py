@@ -235,6 +235,7 @@ class Keys:
         self.submit = f"{root}/submit"
         self.jobs = f"{root}/jobs"
         self.complete = f"{root}/complete"
+        self.renew = f"{root}/renew"
         self.results = f"{root}/results"
         self.remove = f"{root}/remove"
         self.config = f"{root}/config"

@@ -140,6 +140,18 @@ class LeaseReply(Message):
     stopped: bool = False
 
 
+class RenewRequest(Message):
+    """A worker still solving a job asks to hold it a lease longer, from now."""
+
+    worker: Name
+    job_id: int
+
+
+class RenewReply(Message):
+    renewed: bool  # False: the job is not leased to this worker now (done, or leased again)
+    stopped: bool = False
+
+
 class EvaluationSummary(BaseModel):
     """The fields of an evaluation the store ranks by, checked strictly: ``"feasible": "false"``
     read as ``bool`` is True, and a NaN objective, once stored, made the run's database fail to

@@ -35,6 +35,8 @@ from population_store.protocol import (
     ProtocolError,
     RemoveReply,
     RemoveRequest,
+    RenewReply,
+    RenewRequest,
     ResultsReply,
     ResultsRequest,
     RunConfig,
@@ -89,6 +91,7 @@ class StoreService:
             k.submit: self._wrap(SubmitRequest, self._submit),
             k.jobs: self._wrap(LeaseRequest, self._lease),
             k.complete: self._wrap(CompleteRequest, self._complete),
+            k.renew: self._wrap(RenewRequest, self._renew),
             k.results: self._wrap(ResultsRequest, self._results),
             k.remove: self._wrap(RemoveRequest, self._remove),
             k.population: self._wrap(PopulationRequest, self._population),
@@ -167,6 +170,10 @@ class StoreService:
     def _lease(self, msg: LeaseRequest) -> LeaseReply:
         job = self.store.lease(msg.worker, time.time())
         return LeaseReply(run=self.run, job=job, stopped=self.store.stopped)
+
+    def _renew(self, msg: RenewRequest) -> RenewReply:
+        renewed = self.store.renew(msg.job_id, msg.worker, time.time())
+        return RenewReply(run=self.run, renewed=renewed, stopped=self.store.stopped)
 
     def _complete(self, msg: CompleteRequest) -> CompleteReply:
         c = self.store.complete(msg.job_id, msg.key, msg.evaluation, time.time())

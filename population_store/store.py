@@ -135,7 +135,8 @@ class MemoryStore:
         to a wall-time limit, that limit and LEASE_MARGIN_S more if longer. Why: with a 45 s
         limit every job's 30 s lease ran out while its worker, alive, was still solving, and a
         second worker solved it again (a review's finding). A deterministic solve is bounded by
-        its budget, not a time, and takes well under a second at the scenarios' budgets."""
+        its budget, not a time, and takes well under a second at the scenarios' budgets; a
+        longer one is held by its worker's renewals (``renew``)."""
         solver = self.config.scenario.get("solver", {})
         if solver.get("mode") == "wall_time":
             return max(self.config.lease_s, float(solver.get("time_limit_s", 0.0)) + LEASE_MARGIN_S)
@@ -236,6 +237,19 @@ class MemoryStore:
             self._save_job(job)
 
         return self._each_leased(lambda j: j.worker in workers, let)
+
+    def renew(self, job_id: int, worker: str, now: float) -> bool:
+        """Job ``job_id`` held by ``worker`` a lease longer from ``now``; False if it is not
+        leased to that worker (done, or requeued: its lease ran out and another worker may hold
+        it). A lease run out but not yet requeued is renewed: no one else holds the job."""
+        self._seen(now)
+        job = self.jobs.get(job_id)
+        if job is None or job.status != "leased" or job.worker != worker:
+            return False
+        job.lease_until = now + self.lease_s
+        self._save_job(job)
+        self._commit()
+        return True
 
     def expire_leases(self, now: float) -> int:
         self._seen(now)

@@ -13,18 +13,27 @@ from bench.plans import random_plans
 from population_store.bus import BusOptions, Keys, open_session, request_retry
 from population_store.protocol import ResultsReply, ResultsRequest, RunConfig, SubmitReply, SubmitRequest
 from population_store.sqlite_store import SqliteStore
-from scenarios import load_scenario
+from scenarios import SolverSettings, load_scenario
 from tests.helpers import ATEAMS, free_port, wait_for
 
 
+def _scenario1(solver: dict) -> dict:
+    sc = load_scenario("scenario1")
+    settings = SolverSettings.model_validate({**sc.solver.model_dump(), **solver})
+    return sc.model_copy(update={"solver": settings}).model_dump(mode="json")
+
+
 class Cluster:
-    def __init__(self, root: Path, run: str, lease_s: float = 30.0, **config) -> None:
+    def __init__(
+        self, root: Path, run: str, lease_s: float = 30.0, solver: dict | None = None, **config
+    ) -> None:
+        """``solver``: settings of scenario 1's solver changed (a budget, say)."""
         self.root, self.run, self.keys = root, run, Keys(run)
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.db = root / "store.sqlite"
         cfg = RunConfig(
             run=run,
-            scenario=load_scenario("scenario1").model_dump(mode="json"),
+            scenario=_scenario1(solver or {}),
             lease_s=lease_s,
             rounds=10**6,
             **config,

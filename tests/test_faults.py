@@ -41,6 +41,47 @@ def test_killed_worker_job_is_leased_again(cluster: Cluster) -> None:
     assert cluster.db_rows(f"SELECT attempt FROM jobs WHERE job_id = {job_id}") == [(2,)]
 
 
+def test_a_real_solve_longer_than_its_lease_keeps_the_job(tmp_path: Path) -> None:
+    """A real OR-Tools solve of 2.5-5 s (budget 3000) under a 1.5 s lease: the worker renews the
+    lease while its solver process solves, and the idle worker beside it never gets the job.
+    With the solve in the worker's own process the renewal waited for the solve's end (OR-Tools
+    holds the GIL) and the job was leased twice (d29a112, reverted)."""
+    c = Cluster(tmp_path, "fault-long-solve", lease_s=1.5, solver={"budget": 3000})
+    try:
+        (key,) = c.submit(1)
+        a = c.start_worker("a", "inner")
+        ((job_id, _),) = wait_for(lambda: c.leased_by(a.pid), 60, "worker a to lease the job")
+        b = c.start_worker("b", "inner")
+        wait_for(lambda: "serving run" in (c.root / "b.log").read_text(), 60, "worker b to serve")
+        c.wait_all_done([key], 60)
+        c.check_consistent([key])
+        assert c.db_rows(f"SELECT attempt FROM jobs WHERE job_id = {job_id}") == [(1,)]  # leased once
+        (evaluation,) = c.db_rows("SELECT evaluation FROM archive")
+        assert json.loads(evaluation[0])["solver"]["solve_time_s"] > 1.5  # it did outlast the lease
+        assert b.poll() is None
+        log = (c.root / "a.log").read_text()
+        assert "already done elsewhere" not in log and "did not renew" not in log
+    finally:
+        c.close()
+
+
+def test_a_plan_that_kills_its_solver_is_recorded_failed_and_the_worker_lives(cluster: Cluster) -> None:
+    """A solve that kills its process (a crash in the solver, an OOM kill) takes the worker's
+    solver process, not the worker: tried once more in a new one, then recorded as failed with
+    why. Before, the worker died with it, and the job, leased again, killed the next worker."""
+    keys = cluster.submit(2)
+    w = cluster.start_worker("a", "die")
+    cluster.wait_all_done(keys, 60)
+    cluster.check_consistent(keys)
+    rows = cluster.db_rows("SELECT evaluation FROM archive")
+    reasons = [json.loads(e)["reasons"][0] for (e,) in rows]
+    assert all(
+        r.startswith("evaluation failed: the solver process died (signal SIGKILL)") for r in reasons
+    ), reasons
+    assert cluster.db_rows("SELECT attempt FROM jobs") == [(1,), (1,)] and w.poll() is None
+    assert (cluster.root / "a.log").read_text().count("solving it once more in a new solver process") == 2
+
+
 @pytest.mark.parametrize("cluster", [2.0], indirect=True)
 def test_hung_worker_lease_runs_out_and_its_late_result_is_a_duplicate(cluster: Cluster) -> None:
     keys = cluster.submit(4)

@@ -78,6 +78,23 @@ def test_a_restarted_stores_online_workers_keep_their_jobs_a_lease_from_now(make
     assert later is not None and later.job_id == j1.job_id and later.attempt == 2
 
 
+def test_a_renewed_lease_holds_its_job_for_its_worker_only(make) -> None:
+    """A worker still solving renews its lease (``agents/worker.py``, between polls of its solver
+    process): the job stays its own a lease from the renewal; another worker, or a job done, is
+    refused."""
+    s = make(lease_s=10.0)
+    s.submit("a", "ga", [("k1", [1.0])])
+    job = s.lease("w1", now=0.0)
+    assert not s.renew(job.job_id, "w2", now=8.0) and not s.renew(99, "w1", now=8.0)
+    assert s.renew(job.job_id, "w1", now=8.0)
+    assert s.lease("w2", now=15.0) is None  # held to 18 s, not 10
+    again = s.lease("w2", now=18.5)
+    assert again is not None and again.attempt == 2
+    assert not s.renew(job.job_id, "w1", now=19.0)  # leased again: w1's lease is gone
+    s.complete(job.job_id, "k1", _ev("k1", 5.0), now=20.0)
+    assert not s.renew(job.job_id, "w2", now=21.0)
+
+
 def test_a_wall_time_solve_longer_than_the_lease_keeps_its_job(make) -> None:
     """With a 45 s inner time limit a job's 30 s lease ran out while its worker, alive, was still
     solving, and a second worker solved it again: the lease is the limit and a margin where that

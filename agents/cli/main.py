@@ -219,7 +219,7 @@ RouterOpt = Annotated[str | None, typer.Option(help="the router's endpoint (defa
 
 
 def _evaluator(value: str) -> str:
-    from agents.worker import check_evaluator
+    from agents.evaluators import check_evaluator
 
     try:
         return check_evaluator(value)

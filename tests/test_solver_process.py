@@ -1,0 +1,128 @@
+"""The worker's solver process: real child processes, the real OR-Tools solve."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from agents.evaluators import make_evaluator
+from agents.search.space import ParamSpace
+from agents.solver_process import SolverDied, SolverError, SolverProcess, SolveTooLong
+from scenarios import Scenario, SolverSettings
+from tests.helpers import wait_for
+
+
+def _scenario(scenario1: Scenario, budget: int) -> dict:
+    solver = SolverSettings.model_validate({**scenario1.solver.model_dump(), "budget": budget})
+    return scenario1.model_copy(update={"solver": solver}).model_dump(mode="json")
+
+
+def _plan(scenario1: Scenario) -> list[float]:
+    return ParamSpace.of(scenario1).from_unit(np.full(7, 0.5))
+
+
+@pytest.fixture
+def closing():
+    made: list[SolverProcess] = []
+    yield made
+    for s in made:
+        s.close()
+
+
+def test_a_real_solve_leaves_the_worker_free_and_repeats_the_in_process_answer(scenario1, closing) -> None:
+    """The reason for the child: OR-Tools holds the GIL through a solve, so a renewal asked from
+    a thread of the worker waited for the solve's end (d29a112). Here the worker's wait is a
+    poll of the pipe: ticks every 50 ms all through a solve of about a second."""
+    scenario = _scenario(scenario1, 800)
+    solver = SolverProcess("inner", scenario)
+    closing.append(solver)
+    ticks: list[float] = []
+    start = time.monotonic()
+    got = solver("k", _plan(scenario1), lambda: ticks.append(time.monotonic()), 0.05)
+    took = time.monotonic() - start
+    assert took > 0.3, f"the solve took {took:.2f} s: too short to tell"
+    gaps = np.diff([start, *ticks, start + took])
+    assert len(ticks) >= 3 and gaps.max() < 0.3 * took, (len(ticks), gaps.max(), took)
+    here = make_evaluator("inner", scenario)("k", _plan(scenario1))  # deterministic mode: the same
+    assert got["solver"].pop("solve_time_s") > 0.3 and here["solver"].pop("solve_time_s") > 0
+    assert got == here
+
+
+def test_a_solver_killed_mid_solve_is_reported_and_started_again(scenario1, closing) -> None:
+    solver = SolverProcess("sleep:1", scenario1.model_dump(mode="json"))
+    closing.append(solver)
+    first = solver.process.pid
+    with pytest.raises(SolverDied, match=r"died \(signal SIGKILL\) while solving k"):
+        solver("k", [1.0] * 7, lambda: os.kill(first, signal.SIGKILL), 0.05)
+    assert solver("k2", [1.0] * 7)["key"] == "k2"  # in a new process
+    assert solver.starts == 2 and solver.process.pid != first
+
+
+def test_a_solve_past_the_limit_is_killed(scenario1, closing) -> None:
+    solver = SolverProcess("sleep:30", scenario1.model_dump(mode="json"), limit_s=0.5)
+    closing.append(solver)
+    start = time.monotonic()
+    with pytest.raises(SolveTooLong, match=r"ran past (0|1) s: its process was killed"):
+        solver("k", [1.0] * 7, every_s=0.1)
+    assert time.monotonic() - start < 5 and solver.process.poll() is not None
+
+
+def test_an_evaluator_that_raises_is_an_error_and_the_process_serves_on(scenario1, closing) -> None:
+    solver = SolverProcess("raise", scenario1.model_dump(mode="json"))
+    closing.append(solver)
+    for key in ("a", "b"):
+        with pytest.raises(SolverError, match="RuntimeError: this evaluator always fails"):
+            solver(key, [1.0] * 7)
+    assert solver.starts == 1 and solver.process.poll() is None
+
+
+def test_a_solver_that_cannot_start_says_why(scenario1) -> None:
+    broken = {**scenario1.model_dump(mode="json"), "targets": "none"}
+    with pytest.raises(SolverError, match="could not start: ValidationError"):
+        SolverProcess("inner", broken)
+
+
+def test_the_solver_process_dies_with_its_worker(tmp_path) -> None:
+    """A worker killed by kill -9 leaves no solver behind (it would solve on, unseen)."""
+    script = (
+        "import sys\n"
+        "from agents.solver_process import SolverProcess\n"
+        "from scenarios import load_scenario\n"
+        "s = SolverProcess('sleep:0', load_scenario('scenario1').model_dump(mode='json'))\n"
+        "print(s.process.pid, flush=True)\n"
+        "sys.stdin.read()\n"
+    )
+    worker = subprocess.Popen(
+        [sys.executable, "-c", script], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        child = int(worker.stdout.readline())
+        os.kill(child, 0)  # it runs
+        worker.kill()
+        worker.wait(10)
+
+        def gone() -> bool:
+            try:
+                os.kill(child, 0)
+            except ProcessLookupError:
+                return True
+            with open(f"/proc/{child}/stat") as f:  # a zombie waiting for init to reap it is gone too
+                return f.read().split(") ")[1].startswith("Z")
+
+        wait_for(gone, 10, "the solver process to end with its worker")
+    finally:
+        worker.kill()
+
+
+def test_a_solve_is_killed_only_well_past_what_its_settings_allow() -> None:
+    from agents.worker import SOLVE_LIMIT_S, solve_limit_s
+
+    assert solve_limit_s({"solver": {"mode": "deterministic", "budget": 30}}) == SOLVE_LIMIT_S
+    assert solve_limit_s({"solver": {"mode": "wall_time", "time_limit_s": 0.5}}) == SOLVE_LIMIT_S
+    assert solve_limit_s({"solver": {"mode": "wall_time", "time_limit_s": 3600}}) == 7260
