@@ -46,10 +46,17 @@ class SolveTooLong(EvaluationError):
     """A solve ran past the worker's limit and its process was killed."""
 
 
-def serve(conn: Connection) -> None:
-    """The child: the evaluator's spec and scenario first, then answer (key, params) with
-    ("ok", result) or ("error", message, traceback) until the worker closes its end."""
-    spec, scenario = conn.recv()
+def serve(conn: Connection, spec: str) -> None:
+    """The child: the scenario first, then answer (key, params) with ("ok", result) or
+    ("error", message, traceback) until the worker closes its end. The solver's imports come
+    before the scenario: the worker starts its solver process first thing, and they overlap
+    its joining the run (the first evaluation of a run waited for them)."""
+    if spec == "inner":
+        import inner_solver  # noqa: F401
+    try:
+        scenario = conn.recv()
+    except (EOFError, OSError):
+        return
     try:
         evaluate = make_evaluator(spec, scenario)
     except Exception as exc:
@@ -69,37 +76,52 @@ def serve(conn: Connection) -> None:
 
 
 def main(argv: list[str]) -> None:
-    """``python -m agents.solver_process FD PARENT_PID``: serve over the socket FD. It dies with
-    its worker (SIGKILL: nothing of its own to clean up; a worker gone before that was set is
-    seen as a new parent) and leaves Ctrl-C to the worker."""
+    """``python -m agents.solver_process FD PARENT_PID SPEC``: serve over the socket FD. It dies
+    with its worker (SIGKILL: nothing of its own to clean up; a worker gone before that was set
+    is seen as a new parent) and leaves Ctrl-C to the worker."""
     die_with_parent(signal.SIGKILL)
     if os.getppid() != int(argv[1]):
         return
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    serve(Connection(int(argv[0])))
+    serve(Connection(int(argv[0])), argv[2])
 
 
 class SolverProcess:
-    """The evaluator ``spec`` of ``scenario`` in a child process: called like an evaluator, with
-    ``tick`` called every ``every_s`` of a solve (the worker's lease renewal), and a solve past
-    ``limit_s`` killed (SolveTooLong). A child that died is started again on the next call."""
+    """The evaluator ``spec`` in a child process, for ``scenario`` once given (``load``): called
+    like an evaluator, with ``tick`` called every ``every_s`` of a solve (the worker's lease
+    renewal), and a solve past ``limit_s`` killed (SolveTooLong). A child that died is started
+    again on the next call."""
 
-    def __init__(self, spec: str, scenario: dict, limit_s: float = 600.0) -> None:
+    def __init__(self, spec: str, scenario: dict | None = None, limit_s: float = 600.0) -> None:
         self.spec, self.scenario, self.limit_s = spec, scenario, limit_s
         self.starts = 0
-        self._start()
+        self._spawn()
+        if scenario is not None:
+            self.load(scenario, limit_s)
 
-    def _start(self) -> None:
+    def load(self, scenario: dict, limit_s: float | None = None) -> None:
+        """The scenario to solve (and the limit of a solve): the process ready for it, or a
+        SolverError saying why it is not."""
+        self.scenario = scenario
+        self.limit_s = limit_s or self.limit_s
+        self._handshake()
+
+    def _spawn(self) -> None:
         ours, theirs = socket.socketpair()
         with ours, theirs:
             fd = theirs.fileno()
-            command = [sys.executable, "-m", "agents.solver_process", str(fd), str(os.getpid())]
+            command = [sys.executable, "-m", "agents.solver_process", str(fd), str(os.getpid()), self.spec]
             self.process = subprocess.Popen(command, pass_fds=(fd,), stdin=subprocess.DEVNULL)
             # the child's end lives in the child only (closed here by the with): its death is
             # an EOF on ours
             self.conn = Connection(ours.detach())
         self.starts += 1
-        self.conn.send((self.spec, self.scenario))
+
+    def _handshake(self) -> None:
+        try:
+            self.conn.send(self.scenario)
+        except OSError:
+            raise self._died("starting") from None
         if not self.conn.poll(START_S):
             self.close()
             raise SolverError(f"the solver process did not start within {START_S:.0f} s")
@@ -111,8 +133,11 @@ class SolverProcess:
     def __call__(
         self, key: str, params: list[float], tick: Callable[[], None] | None = None, every_s: float = 10.0
     ) -> dict:
+        if self.scenario is None:
+            raise SolverError("no scenario loaded")
         if self.process.poll() is not None:
-            self._start()
+            self._spawn()
+            self._handshake()
         try:
             self.conn.send((key, params))
         except OSError:  # it died since the poll above

@@ -117,11 +117,12 @@ def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: 
     exit_on_sigterm()
     worker_id = worker_id or f"w{os.getpid()}-{uuid.uuid4().hex[:4]}"
     keys = Keys(run)
-    with open_session(opts) as session:
-        _token = session.liveliness().declare_token(keys.alive("worker", worker_id))
-        config = request_retry(session, keys.config, ConfigRequest(run=run), RunConfig, JOIN_S)
-        solver = SolverProcess(evaluator, config.scenario, solve_limit_s(config.scenario))
-        try:
+    solver = SolverProcess(evaluator)  # first: its imports overlap our joining the run
+    try:
+        with open_session(opts) as session:
+            _token = session.liveliness().declare_token(keys.alive("worker", worker_id))
+            config = request_retry(session, keys.config, ConfigRequest(run=run), RunConfig, JOIN_S)
+            solver.load(config.scenario, solve_limit_s(config.scenario))
             every_s = config.lease_s / 3
 
             def renew(job_id: int) -> bool:
@@ -131,9 +132,9 @@ def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: 
 
             log.info("worker %s serving run %s (%s)", worker_id, run, evaluator)
             done = serve_jobs(session, keys, run, worker_id, JobSolver(solver, renew, every_s))
-        finally:
-            solver.close()
-        log.info("worker %s: %d jobs done", worker_id, done)
+            log.info("worker %s: %d jobs done", worker_id, done)
+    finally:
+        solver.close()
     return 0
 
 
