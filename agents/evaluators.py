@@ -16,11 +16,15 @@ log = logging.getLogger("ateams.worker")
 Evaluator = Callable[[str, list[float]], dict]
 
 
+TEST_ONLY = ("raise", "die")  # an evaluator that always raises; one that kills its process
+
+
 def check_evaluator(spec: str) -> str:
     """An evaluator spec, or a ValueError saying what one is: checked where it is given (the
     CLI, a team file), since a worker that fails on it at start leaves a run with nobody to
-    evaluate."""
-    if spec in ("inner", "raise", "die"):
+    evaluate. The fault tests' evaluators (TEST_ONLY) only with $ATEAMS_TEST_EVALUATORS=1: a
+    user's typo should not be a worker killing its solver on every plan."""
+    if spec == "inner" or (spec in TEST_ONLY and os.environ.get("ATEAMS_TEST_EVALUATORS") == "1"):
         return spec
     if spec.startswith("sleep:"):
         try:
@@ -80,6 +84,12 @@ def make_evaluator(spec: str, scenario_dict: dict) -> Evaluator:
 FAILED_RANK = 10**6  # a failed evaluation ranks after every real one
 
 
+class NotEvaluated(Exception):
+    """No result, and not the plan's fault (the worker's solver will not start, the run stopped
+    mid-solve): ``evaluate_safely`` lets it through, so nothing is recorded for the plan, and
+    its job goes back to the queue (the worker's lease runs out, or it is gone)."""
+
+
 class EvaluationError(RuntimeError):
     """An evaluation that failed out of this process (in a solver process): its message says
     how, its traceback, if any, was logged where it happened."""
@@ -110,6 +120,8 @@ def evaluate_safely(evaluate: Evaluator, key: str, params: list[float]) -> dict:
         if (result.get("solver") or {}).get("hit_safety_limit"):
             log.warning("the solve of %s hit the wall-time guard before its budget: it may not repeat", key)
         return result
+    except NotEvaluated:
+        raise
     except EvaluationError as exc:
         log.error("evaluation of %s failed: %s", key, exc)
         return failed_result(key, params, f"evaluation failed: {exc}")

@@ -7,8 +7,11 @@ import sys
 
 
 def die_with_parent(sig: int = signal.SIGTERM) -> None:
-    """In the child: ``sig`` when the parent dies, even by kill -9 (Linux; elsewhere nothing)."""
+    """In the child: ``sig`` when the parent dies, even by kill -9 (Linux; elsewhere nothing).
+    The C library is the process's own (``CDLL(None)``: glibc's or musl's). The signal comes
+    when the parent's thread that started the child ends, which is the parent's end for a child
+    started from its main thread."""
     if sys.platform.startswith("linux"):
         import ctypes
 
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, sig)  # PR_SET_PDEATHSIG
+        ctypes.CDLL(None, use_errno=True).prctl(1, sig)  # PR_SET_PDEATHSIG

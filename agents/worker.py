@@ -17,7 +17,7 @@ import zenoh
 
 from agents.evaluators import evaluate_safely, failed_result
 from agents.process import exit_on_sigterm
-from agents.solver_process import SolverDied, SolverProcess
+from agents.solver_process import SolveCancelled, SolverDied, SolverProcess
 from population_store.bus import JOIN_S, BusOptions, Keys, open_session, request, request_retry
 from population_store.protocol import (
     CompleteReply,
@@ -84,24 +84,32 @@ class JobSolver:
 
     A job the solver process died on is solved once more in a new one, then recorded as failed
     with why: a plan that kills its solver each time (a crash) would otherwise be leased again
-    and again, and take down one worker after another."""
+    and again, and take down one worker after another. A solver that will not start is the
+    worker's fault, not the plan's: SolverStartError goes through, the worker exits and its job
+    is leased again."""
 
-    def __init__(self, solver: SolverProcess, renew: Callable[[int], bool], every_s: float) -> None:
-        self.solver, self.renew, self.every_s = solver, renew, every_s
+    def __init__(
+        self, solver: SolverProcess, renew: Callable[[int], bool], every_s: float, stop: threading.Event
+    ) -> None:
+        self.solver, self.renew, self.every_s, self.stop = solver, renew, every_s, stop
 
-    def __call__(self, job: Job) -> dict:
-        holding = [True]
+    def __call__(self, job: Job) -> dict | None:
+        """The job's result, or None when the run stopped while it was solved (given up)."""
+        holding = True
 
-        def tick() -> None:
-            if not holding[0]:
-                return
-            try:
-                holding[0] = self.renew(job.job_id)
-            except (TimeoutError, ProtocolError) as exc:  # the store away, say: the lease may run out
-                log.warning("could not renew the lease of job %d: %s", job.job_id, exc)
-                return
-            if not holding[0]:
-                log.warning("the store did not renew job %d: it is done or leased again", job.job_id)
+        def tick() -> bool:
+            nonlocal holding
+            if self.stop.is_set():
+                return False
+            if holding:
+                try:
+                    holding = self.renew(job.job_id)
+                except Exception as exc:  # the store away, say: the lease may run out, no harm
+                    log.warning("could not renew the lease of job %d: %s", job.job_id, exc)
+                    return True
+                if not holding:
+                    log.warning("the store did not renew job %d: it is done or leased again", job.job_id)
+            return True
 
         def solve(key: str, params: list[float]) -> dict:
             try:
@@ -110,39 +118,56 @@ class JobSolver:
                 log.warning("%s: solving it once more in a new solver process", exc)
                 return self.solver(key, params, tick, self.every_s)
 
-        return evaluate_safely(solve, job.key, job.params)
+        try:
+            return evaluate_safely(solve, job.key, job.params)
+        except SolveCancelled:
+            log.info("the run stopped: the solve of job %d (%s) given up", job.job_id, job.key)
+            return None
 
 
 def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: str | None = None) -> int:
     exit_on_sigterm()
     worker_id = worker_id or f"w{os.getpid()}-{uuid.uuid4().hex[:4]}"
     keys = Keys(run)
-    solver = SolverProcess(evaluator)  # first: its imports overlap our joining the run
+    solver = SolverProcess(evaluator, ("--run", run))  # first: its imports overlap our joining the run
     try:
         with open_session(opts) as session:
-            _token = session.liveliness().declare_token(keys.alive("worker", worker_id))
-            config = request_retry(session, keys.config, ConfigRequest(run=run), RunConfig, JOIN_S)
-            solver.load(config.scenario, solve_limit_s(config.scenario))
-            every_s = config.lease_s / 3
+            try:
+                _token = session.liveliness().declare_token(keys.alive("worker", worker_id))
+                config = request_retry(session, keys.config, ConfigRequest(run=run), RunConfig, JOIN_S)
+                solver.load(config.scenario, solve_limit_s(config.scenario))
+                every_s = config.lease_s / 3
 
-            def renew(job_id: int) -> bool:
-                msg = RenewRequest(run=run, worker=worker_id, job_id=job_id)
-                wait_s = min(5.0, max(1.0, every_s))  # a slow answer delays the next renewal only
-                return request(session, keys.renew, msg, RenewReply, timeout_s=wait_s).renewed
+                def renew(job_id: int) -> bool:
+                    msg = RenewRequest(run=run, worker=worker_id, job_id=job_id)
+                    # Waited for on the worker's one thread, between polls of the solve: at most
+                    # the time between renewals, so two of them fit in a lease.
+                    wait_s = min(5.0, every_s)
+                    return request(session, keys.renew, msg, RenewReply, timeout_s=wait_s).renewed
 
-            log.info("worker %s serving run %s (%s)", worker_id, run, evaluator)
-            done = serve_jobs(session, keys, run, worker_id, JobSolver(solver, renew, every_s))
-            log.info("worker %s: %d jobs done", worker_id, done)
+                log.info("worker %s serving run %s (%s)", worker_id, run, evaluator)
+                stop = threading.Event()
+                done = serve_jobs(
+                    session, keys, run, worker_id, JobSolver(solver, renew, every_s, stop), stop
+                )
+                log.info("worker %s: %d jobs done", worker_id, done)
+            finally:
+                solver.close()  # before the session's close, which may take a while
     finally:
         solver.close()
     return 0
 
 
 def serve_jobs(
-    session: zenoh.Session, keys: Keys, run: str, worker_id: str, solve: Callable[[Job], dict]
+    session: zenoh.Session,
+    keys: Keys,
+    run: str,
+    worker_id: str,
+    solve: Callable[[Job], dict | None],
+    stop: threading.Event,
 ) -> int:
-    """Lease, solve and deliver jobs until the run stops: the number done."""
-    stop = threading.Event()
+    """Lease, solve and deliver jobs until the run stops (``stop`` is set when it is heard): the
+    number done. A solve given up (None) is not delivered."""
     work = threading.Event()  # set when the store announces new jobs, or the run stops
 
     def on_control(sample: zenoh.Sample) -> None:
@@ -178,6 +203,8 @@ def serve_jobs(
             continue
         idle = 0.02
         result = solve(job)
+        if result is None:
+            break
         req = CompleteRequest(
             run=run, worker=worker_id, job_id=job.job_id, key=job.key, evaluation=result, lease_next=True
         )

@@ -25,6 +25,12 @@ TESTS = {
         "kill -9 the store mid-run, restart on the same database"
     ),
     F + "test_router_restart_everyone_reconnects": "kill -9 the router mid-run, restart it",
+    F + "test_a_real_solve_longer_than_its_lease_keeps_the_job": (
+        "a 5-10 s OR-Tools solve under a 3 s lease, a second worker idle: leased once"
+    ),
+    F + "test_a_plan_that_kills_its_solver_is_recorded_failed_and_the_worker_lives": (
+        "a solve that SIGKILLs its process: solved again, then recorded failed; the worker lives"
+    ),
     F + "test_each_agent_killed_the_search_goes_on_and_a_restart_rejoins": (
         "kill -9 each agent kind in a run, start it again"
     ),
@@ -34,7 +40,7 @@ TESTS = {
     ),
     T + "test_store_rejects_bad_messages_and_keeps_serving": (
         "garbage, wrong version, foreign run, > 1 MiB, 200 random byte strings and maps on each of "
-        "submit, jobs, complete, remove, population, results; NaN and out-of-range plans"
+        "submit, jobs, complete, renew, remove, population, results; NaN and out-of-range plans"
     ),
     P + "test_fuzzed_bytes_only_ever_raise_protocol_error": "hypothesis: 300 random byte strings",
     P + "test_fuzzed_maps_only_ever_raise_protocol_error": "hypothesis: 300 random maps",

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from scenarios import Scenario, load_scenario
 from scenarios.model import SolverSettings
+
+# The fault tests' evaluators (``raise``, ``die``), for this process and every one it starts.
+os.environ["ATEAMS_TEST_EVALUATORS"] = "1"
 
 # Plans known to be feasible at the default settings (found with bench/inner_solver.py).
 FEASIBLE_PLANS = {

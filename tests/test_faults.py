@@ -42,22 +42,24 @@ def test_killed_worker_job_is_leased_again(cluster: Cluster) -> None:
 
 
 def test_a_real_solve_longer_than_its_lease_keeps_the_job(tmp_path: Path) -> None:
-    """A real OR-Tools solve of 2.5-5 s (budget 3000) under a 1.5 s lease: the worker renews the
-    lease while its solver process solves, and the idle worker beside it never gets the job.
-    With the solve in the worker's own process the renewal waited for the solve's end (OR-Tools
-    holds the GIL) and the job was leased twice (d29a112, reverted)."""
-    c = Cluster(tmp_path, "fault-long-solve", lease_s=1.5, solver={"budget": 3000})
+    """A real OR-Tools solve of 5-10 s (budget 6000) under a 3 s lease: the worker renews the
+    lease while its solver process solves, and the idle worker beside it, serving while the
+    lease would have run out, never gets the job. With the solve in the worker's own process
+    the renewal waited for the solve's end (OR-Tools holds the GIL) and the job was leased twice
+    (d29a112, reverted)."""
+    c = Cluster(tmp_path, "fault-long-solve", lease_s=3.0, solver={"budget": 6000})
     try:
         (key,) = c.submit(1)
         a = c.start_worker("a", "inner")
         ((job_id, _),) = wait_for(lambda: c.leased_by(a.pid), 60, "worker a to lease the job")
         b = c.start_worker("b", "inner")
         wait_for(lambda: "serving run" in (c.root / "b.log").read_text(), 60, "worker b to serve")
+        assert c.leased_by(a.pid), "a's solve was over before b served: nothing was tested"
         c.wait_all_done([key], 60)
         c.check_consistent([key])
         assert c.db_rows(f"SELECT attempt FROM jobs WHERE job_id = {job_id}") == [(1,)]  # leased once
         (evaluation,) = c.db_rows("SELECT evaluation FROM archive")
-        assert json.loads(evaluation[0])["solver"]["solve_time_s"] > 1.5  # it did outlast the lease
+        assert json.loads(evaluation[0])["solver"]["solve_time_s"] > 3.0  # it did outlast the lease
         assert b.poll() is None
         log = (c.root / "a.log").read_text()
         assert "already done elsewhere" not in log and "did not renew" not in log

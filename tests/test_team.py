@@ -213,7 +213,15 @@ def test_store_rejects_bad_messages_and_keeps_serving(tmp_path: Path) -> None:
             fuzz += [
                 msgpack.packb({"v": 1, "run": run, rng.choice("abcxyz"): rng.random()}) for _ in range(100)
             ]
-            for key in (keys.submit, keys.jobs, keys.complete, keys.remove, keys.population, keys.results):
+            for key in (
+                keys.submit,
+                keys.jobs,
+                keys.complete,
+                keys.renew,
+                keys.remove,
+                keys.population,
+                keys.results,
+            ):
                 for payload in bad + fuzz:  # 204 per key
                     replies = list(s.get(key, payload=payload, timeout=5.0))
                     assert len(replies) == 1 and replies[0].err is not None, key

@@ -357,10 +357,15 @@ def worker_cmd(
 
     Example: ateams worker --connect tcp/127.0.0.1:7447 --run demo
     """
+    from agents.solver_process import SolverRefused
     from agents.worker import run_worker
 
     _logging()
-    raise typer.Exit(run_worker(_bus(connect, listen, config), run, evaluator))
+    try:
+        code = run_worker(_bus(connect, listen, config), run, evaluator)
+    except SolverRefused as exc:  # the run's scenario, say, refused by this worker's version
+        raise fail(str(exc)) from None
+    raise typer.Exit(code)
 
 
 @app.command("agent")
