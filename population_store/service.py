@@ -49,7 +49,7 @@ from population_store.protocol import (
     decode,
     encode,
 )
-from population_store.settings import changed_settings
+from population_store.settings import changed_settings, kept_limits
 from population_store.sqlite_store import SqliteStore
 from population_store.store import MemoryStore
 from scenarios.model import Scenario
@@ -333,6 +333,8 @@ def run_store(
         log.warning(
             "%s holds run %s: resumed with its recorded settings; ignored: %s", db, run, "; ".join(changed)
         )
+    if not created and (kept := kept_limits(store.config, given or {})):
+        log.info("%s holds run %s: resumed with its recorded limits: %s", db, run, "; ".join(kept))
     with open_session(opts) as session:
         if another_store(session, Keys(run)):
             log.error(

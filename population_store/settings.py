@@ -12,6 +12,7 @@ from typing import Any
 
 from population_store.protocol import RunConfig
 
+LIMITS = ("max_evals", "max_minutes")
 _SOLVER_OPTIONS = {"time_limit": ("mode", "time_limit_s"), "budget": ("mode", "budget")}
 
 
@@ -67,3 +68,15 @@ def changed_settings(given: RunConfig, recorded: RunConfig, named: Mapping[str, 
             was += f" with {_recorded_text(recorded, 'budget')}" if same else ", its contents differ"
         out.append(f"--{name.replace('_', '-')} {text} (recorded: {was})")
     return out
+
+
+def kept_limits(recorded: RunConfig, named: Collection[str]) -> list[str]:
+    """The recorded run's limits that a command line resuming it does not give, each as
+    ``--option value``: kept, and to be said. Why: a team file whose ``max_evals`` was removed
+    resumed its run with the recorded limit without a word (the launcher passes only the limits
+    it has, so the store could not tell a limit removed from one never set)."""
+    return [
+        f"--{n.replace('_', '-')} {getattr(recorded, n)}"
+        for n in LIMITS
+        if getattr(recorded, n) is not None and n not in named
+    ]

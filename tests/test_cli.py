@@ -226,6 +226,7 @@ def test_resume_refuses_a_baseline_run_and_says_what_it_ignores(tmp_path: Path) 
     assert r.returncode == 0, r.stderr
     ignored = "--run other (recorded: t); --seed 9 (recorded: 0); --population-size 10 (recorded: 30)\n"
     assert "--resume keeps the recorded run's settings; ignored: " + ignored in r.stderr  # not --rounds 5
+    assert "--resume keeps the recorded run's limits: --max-evals 1\n" in r.stderr  # kept, not given
     assert json.loads((team / "result.json").read_text())["run"] == "t"
 
 
@@ -394,6 +395,24 @@ def test_a_store_resuming_a_run_names_the_settings_it_ignores(tmp_path: Path) ->
     edited.write_text(edited.read_text().replace("copies = 4", "budget = 9"))  # its budget alone
     (line,) = warnings("--scenario", str(edited))  # as a run created with --budget, resumed without
     assert line.endswith(f"ignored: --scenario {edited} (recorded: scenario2 with budget 30)")
+
+    limited = tmp_path / "limited.sqlite"  # a run with a limit, resumed by a team file without it
+    SqliteStore(limited, run_config("x", "scenario2", max_evals=500, max_minutes=9.5)).close()
+
+    def limits(*args: str) -> list[str]:
+        cmd = [*ATEAMS, "store", "--db", str(limited), *bus, *args]
+        r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=60)
+        assert r.returncode == 75, r.stderr
+        return [line.split(" INFO ", 1)[1] for line in r.stderr.splitlines() if "its recorded limits" in line]
+
+    assert limits() == [
+        f"{limited} holds run x: resumed with its recorded limits: --max-evals 500; --max-minutes 9.5"
+    ]
+    assert limits("--max-evals", "500") == [
+        f"{limited} holds run x: resumed with its recorded limits: --max-minutes 9.5"
+    ]
+    assert limits("--max-evals", "500", "--max-minutes", "9.5") == []
+    assert warnings() == []  # a limit kept is said, not warned about
 
     foreign = tmp_path / "foreign.db"  # a table named as the store's, and another program's
     with sqlite3.connect(foreign) as con:

@@ -19,7 +19,7 @@ from agents.cli.tables import evaluation_table, print_table, route_table, scenar
 from inner_solver import Evaluation, parse_params
 from population_store.bus import BusOptions
 from population_store.protocol import ProtocolError, RunConfig, check_name
-from population_store.settings import changed_settings
+from population_store.settings import changed_settings, kept_limits
 from population_store.sqlite_store import SqliteStore
 from scenarios import builtin_names, load_scenario
 from scenarios.loader import describe_validation_error
@@ -486,6 +486,8 @@ def run_cmd(
             print(
                 f"--resume keeps the recorded run's settings; ignored: {'; '.join(ignored)}", file=sys.stderr
             )
+        if kept := kept_limits(recorded, _named_settings(ctx)):
+            print(f"--resume keeps the recorded run's limits: {'; '.join(kept)}", file=sys.stderr)
         cfg = recorded
     if lockstep:
         from agents.lockstep import lockstep_team
