@@ -426,3 +426,37 @@ def test_a_store_resuming_a_run_names_the_settings_it_ignores(tmp_path: Path) ->
     assert r.stderr.strip().splitlines() == [
         f"ateams: error: {foreign}: not a store's database: it holds other tables (other)"
     ]
+
+
+def test_the_fault_tests_evaluators_are_refused_outside_the_tests() -> None:
+    """``die`` kills its solver on every plan: a typo away from a user's worker, so it and
+    ``raise`` are refused unless $ATEAMS_TEST_EVALUATORS=1 (the test suite sets it)."""
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "ATEAMS_TEST_EVALUATORS"}
+    for spec in ("die", "raise"):
+        cmd = [*ATEAMS, "worker", "--run", "x", "--evaluator", spec]
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=60, env=env)
+        assert r.returncode == 2 and f"unknown evaluator {spec!r}: use inner or sleep:SECONDS" in r.stderr
+
+
+def test_a_worker_whose_solver_refuses_the_runs_scenario_exits_2_in_one_line(monkeypatch, capsys) -> None:
+    """A run's scenario this worker's release cannot read (the store, of the run's release, took
+    it): its solver process refuses it at start (``test_solver_process``), and the command says
+    so in one line and exits 2, which the systemd unit does not restart on. Only the CLI's
+    mapping is tested here; run_worker is the stand-in."""
+    import typer
+
+    import agents.worker
+    from agents.cli.main import worker_cmd
+    from agents.solver_process import SolverRefused
+
+    def refusing(*_args: object, **_kw: object) -> int:
+        raise SolverRefused("the solver process could not start: ValidationError: field roads")
+
+    monkeypatch.setattr(agents.worker, "run_worker", refusing)
+    with pytest.raises(typer.Exit) as exit_:
+        worker_cmd(run="x", connect=[], listen=[], config=None, evaluator="inner")
+    assert exit_.value.exit_code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["ateams: error: the solver process could not start: ValidationError: field roads"]
