@@ -26,7 +26,7 @@ TESTS = {
     ),
     F + "test_router_restart_everyone_reconnects": "kill -9 the router mid-run, restart it",
     F + "test_a_real_solve_longer_than_its_lease_keeps_the_job": (
-        "a 5-10 s OR-Tools solve under a 3 s lease, a second worker idle: leased once"
+        "a 4-8 s OR-Tools solve under a 2.5 s lease, a second worker idle: leased once"
     ),
     F + "test_a_plan_that_kills_its_solver_is_recorded_failed_and_the_worker_lives": (
         "a solve that SIGKILLs its process: solved again, then recorded failed; the worker lives"

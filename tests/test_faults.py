@@ -42,12 +42,12 @@ def test_killed_worker_job_is_leased_again(cluster: Cluster) -> None:
 
 
 def test_a_real_solve_longer_than_its_lease_keeps_the_job(tmp_path: Path) -> None:
-    """A real OR-Tools solve of 5-10 s (budget 6000) under a 3 s lease: the worker renews the
+    """A real OR-Tools solve of 4-8 s (budget 10000) under a 2.5 s lease: the worker renews the
     lease while its solver process solves, and the idle worker beside it, serving while the
     lease would have run out, never gets the job. With the solve in the worker's own process
     the renewal waited for the solve's end (OR-Tools holds the GIL) and the job was leased twice
     (d29a112, reverted)."""
-    c = Cluster(tmp_path, "fault-long-solve", lease_s=3.0, solver={"budget": 6000})
+    c = Cluster(tmp_path, "fault-long-solve", lease_s=2.5, solver={"budget": 10000})
     try:
         (key,) = c.submit(1)
         a = c.start_worker("a", "inner")
@@ -59,7 +59,9 @@ def test_a_real_solve_longer_than_its_lease_keeps_the_job(tmp_path: Path) -> Non
         c.check_consistent([key])
         assert c.db_rows(f"SELECT attempt FROM jobs WHERE job_id = {job_id}") == [(1,)]  # leased once
         (evaluation,) = c.db_rows("SELECT evaluation FROM archive")
-        assert json.loads(evaluation[0])["solver"]["solve_time_s"] > 3.0  # it did outlast the lease
+        # It did outlast the lease (budget 6000 took 2.97-5.5 s on this machine: a 3 s lease was
+        # too near).
+        assert json.loads(evaluation[0])["solver"]["solve_time_s"] > 2.5
         assert b.poll() is None
         log = (c.root / "a.log").read_text()
         assert "already done elsewhere" not in log and "did not renew" not in log
