@@ -34,6 +34,7 @@ from agents.lifetime import die_with_parent
 
 log = logging.getLogger("ateams.worker")
 
+SOLVE_LIMIT_S = 600.0  # a solve is killed past this (the scenarios' take well under a second)
 START_S = 120.0  # the child's imports and scenario: at most this long before it says it is ready
 BOOT = "import sys; sys.path[:0] = {path!r}; from agents.solver_process import main; main(sys.argv[1:])"
 Tick = Callable[[], bool]  # called between polls of a solve; False cancels it
@@ -110,7 +111,7 @@ class SolverProcess:
     child that died is started again on the next call; one that cannot start raises
     SolverStartError."""
 
-    def __init__(self, spec: str, tag: Sequence[str] = (), limit_s: float = 600.0) -> None:
+    def __init__(self, spec: str, tag: Sequence[str] = (), limit_s: float = SOLVE_LIMIT_S) -> None:
         self.spec, self.tag, self.limit_s = spec, list(tag), limit_s
         self.scenario: dict | None = None
         self.starts = 0

@@ -17,7 +17,7 @@ import zenoh
 
 from agents.evaluators import evaluate_safely, failed_result
 from agents.process import exit_on_sigterm
-from agents.solver_process import SolveCancelled, SolverDied, SolverProcess
+from agents.solver_process import SOLVE_LIMIT_S, SolveCancelled, SolverDied, SolverProcess
 from population_store.bus import JOIN_S, BusOptions, Keys, open_session, request, request_retry
 from population_store.protocol import (
     CompleteReply,
@@ -64,9 +64,6 @@ def deliver(
                 raise
             log.warning("run stopped: the result of job %d (%s) was not delivered", req.job_id, req.key)
             return None
-
-
-SOLVE_LIMIT_S = 600.0  # a solve is killed past this (the scenarios' take well under a second)
 
 
 def solve_limit_s(scenario: dict) -> float:

@@ -9,18 +9,13 @@ import subprocess
 import time
 from pathlib import Path
 
+from agents.run import run_config
 from bench.plans import random_plans
 from population_store.bus import BusOptions, Keys, open_session, request_retry
-from population_store.protocol import ResultsReply, ResultsRequest, RunConfig, SubmitReply, SubmitRequest
+from population_store.protocol import ResultsReply, ResultsRequest, SubmitReply, SubmitRequest
 from population_store.sqlite_store import SqliteStore
-from scenarios import SolverSettings, load_scenario
+from scenarios import load_scenario
 from tests.helpers import ATEAMS, free_port, wait_for
-
-
-def _scenario1(solver: dict) -> dict:
-    sc = load_scenario("scenario1")
-    settings = SolverSettings.model_validate({**sc.solver.model_dump(), **solver})
-    return sc.model_copy(update={"solver": settings}).model_dump(mode="json")
 
 
 class Cluster:
@@ -31,13 +26,7 @@ class Cluster:
         self.root, self.run, self.keys = root, run, Keys(run)
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.db = root / "store.sqlite"
-        cfg = RunConfig(
-            run=run,
-            scenario=_scenario1(solver or {}),
-            lease_s=lease_s,
-            rounds=10**6,
-            **config,
-        )
+        cfg = run_config(run, "scenario1", solver, lease_s=lease_s, rounds=10**6, **config)
         SqliteStore(self.db, cfg).close()
         self.procs: dict[str, subprocess.Popen] = {}
         self.start("router", "router", "--listen", self.endpoint)

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from agents.evaluators import NotEvaluated, evaluate_safely, make_evaluator
+from agents.run import run_config
 from agents.search.space import ParamSpace
 from agents.solver_process import (
     SolveCancelled,
@@ -21,13 +22,8 @@ from agents.solver_process import (
     SolverRefused,
     SolveTooLong,
 )
-from scenarios import Scenario, SolverSettings
+from scenarios import Scenario
 from tests.helpers import wait_for
-
-
-def _scenario(scenario1: Scenario, budget: int) -> dict:
-    solver = SolverSettings.model_validate({**scenario1.solver.model_dump(), "budget": budget})
-    return scenario1.model_copy(update={"solver": solver}).model_dump(mode="json")
 
 
 def _plan(scenario1: Scenario) -> list[float]:
@@ -59,7 +55,7 @@ def test_a_real_solve_leaves_the_worker_free_and_repeats_the_in_process_answer(s
     """The reason for the child: OR-Tools holds the GIL through a solve, so a renewal asked from
     a thread of the worker waited for the solve's end (d29a112). Here the worker's wait is a
     poll of the pipe: ticks every 50 ms all through a solve of about a second."""
-    scenario = _scenario(scenario1, 800)
+    scenario = run_config("t", "scenario1", {"budget": 800}).scenario
     solver = started("inner", scenario)
     ticks: list[float] = []
     start = time.monotonic()
