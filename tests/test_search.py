@@ -366,6 +366,35 @@ def test_a_duplicate_does_not_hold_a_niche_place() -> None:
     assert "b0dup" in drop and "b1" not in drop and "b2" in drop  # b1 takes the niche place
 
 
+def test_the_destroyers_array_crowding_is_the_pairwise_same_niche() -> None:
+    from agents.search.destroyer import Crowding, same_niche
+
+    rng = np.random.default_rng(7)
+    narrow = np.array([1.0, 1.0, 0.05, 1.0, 48.0, 48.0, 2.0])  # 5% of stop 2's x is 2.5 m
+    steps = [0.0, 0.004, 0.006, 0.012, 0.02, 0.04]  # km or min: about the 10 m and 5% edges
+    for span in (SPAN, narrow):
+        for _ in range(60):
+            # Each plan a copy of an earlier one with one gene moved (a wait by whole minutes),
+            # so that pairs near both edges, a niche's and a near duplicate's, are common.
+            pool = [member("m0", [1.0, 2.0, 3.0, 4.0, 10.0, 20.0, 1.0], 5.0)]
+            for i in range(1, int(rng.integers(1, 30))):
+                genes = list(pool[int(rng.integers(len(pool)))].params)
+                g = int(rng.integers(7))
+                if g < 4:
+                    genes[g] += float(rng.choice(steps)) * float(rng.choice([1.0, span[g]]))
+                elif g < 6:
+                    genes[g] += float(rng.choice([0.0, 1.0, 3.0]))
+                else:
+                    genes[g] = float(rng.integers(1, 3))
+                pool.append(member(f"m{i}", genes, float(rng.choice([5.0, 5.004, 5.02]))))
+            crowds, kept = Crowding(pool, span), []
+            for i, m in enumerate(pool):
+                assert crowds.crowded(i) == any(same_niche(m, k, span) for k in kept)
+                if i % 3:  # keep some, as the destroyer keeps the uncrowded ones
+                    crowds.keep(i)
+                    kept.append(m)
+
+
 def test_constructor_trickles_while_niche_seeds_hold_places(space: ParamSpace) -> None:
     ctx = FakeContext(space, lambda x: (sum(x), True), capacity=12)
     good = [member(f"a{i}", [float(i)] * 4 + [10.0, 20.0, 1.0], 1.0 + i) for i in range(10)]
