@@ -12,6 +12,8 @@ from population_store.bus import BusOptions, Keys, open_session, request
 from population_store.protocol import Stats, StopReply, StopRequest, decode
 from tests.helpers import ATEAMS, free_port, start_sleep_run, wait_for
 
+ROLES = ("store", "worker", "constructor", "ga", "nm", "compass", "sweep", "destroyer")
+
 
 def test_watch_once_and_live(tmp_path: Path) -> None:
     if shutil.which("tmux") is None:
@@ -31,6 +33,17 @@ def test_watch_once_and_live(tmp_path: Path) -> None:
                 Keys(run).stats, lambda smp: stats.append(decode(smp.payload.to_bytes(), Stats))
             )
             wait_for(lambda: stats and stats[-1].evaluations >= 10, 60, "10 evaluations")
+            # Every process online before the snapshot that lists them: with the sleep evaluator
+            # ten evaluations can come before a slow agent's start (the suite failed once at
+            # ``role in out``, a loaded machine's flake).
+            for role in ROLES:
+                wait_for(
+                    lambda r=role: any(
+                        x.ok is not None for x in s.liveliness().get(Keys(run).alive(r, "*"), timeout=2.0)
+                    ),
+                    30,
+                    f"{role} online",
+                )
         once = subprocess.run(
             [*ATEAMS, "watch", "--connect", endpoint, "--run", run, "--once"],
             capture_output=True,
@@ -41,7 +54,7 @@ def test_watch_once_and_live(tmp_path: Path) -> None:
         out = once.stdout
         assert f"run {run}" in out and "best " in out and "population (best" in out
         assert "│  1 │" in out  # the first population row
-        for role in ("store", "worker", "constructor", "ga", "nm", "compass", "sweep", "destroyer"):
+        for role in ROLES:
             assert role in out
         assert " watch       │     1 │" in out, out  # itself, once (its own token came twice)
         # Into a file (not a terminal): progress lines, then the whole view once the run stops
