@@ -371,7 +371,7 @@ def test_the_destroyers_array_crowding_is_the_pairwise_same_niche() -> None:
 
     rng = np.random.default_rng(7)
     narrow = np.array([1.0, 1.0, 0.05, 1.0, 48.0, 48.0, 2.0])  # 5% of stop 2's x is 2.5 m
-    steps = [0.0, 0.004, 0.006, 0.012, 0.02, 0.04]  # km or min: about the 10 m and 5% edges
+    steps = [0.0, 0.004, 0.006, 0.012, 0.02, 0.04]  # km, or of a gene's range: the 10 m and 5% edges
     for span in (SPAN, narrow):
         for _ in range(60):
             # Each plan a copy of an earlier one with one gene moved (a wait by whole minutes),

@@ -34,8 +34,9 @@ def test_watch_once_and_live(tmp_path: Path) -> None:
             )
             wait_for(lambda: stats and stats[-1].evaluations >= 10, 60, "10 evaluations")
             # Every process online before the snapshot that lists them: with the sleep evaluator
-            # ten evaluations can come before a slow agent's start (the suite failed once at
-            # ``role in out``, a loaded machine's flake).
+            # ten evaluations can come before a slow agent's start. (The suite failed once in
+            # this test, its detail not kept; of its assertions without a message, the roles'
+            # is the one a slow start explains.)
             for role in ROLES:
                 wait_for(
                     lambda r=role: any(
