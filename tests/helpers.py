@@ -8,7 +8,12 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TypeVar
+from typing import TYPE_CHECKING, TypeVar
+
+if TYPE_CHECKING:
+    import zenoh
+
+    from population_store.bus import Keys
 
 T = TypeVar("T")
 ATEAMS = [sys.executable, "-m", "agents.cli.main"]
@@ -54,3 +59,9 @@ def start_sleep_run(endpoint: str, run: str, out: Path, max_evals: int, **popen)
         str(out),
     ]
     return subprocess.Popen([*ATEAMS, *args], **popen)
+
+
+def online(session: zenoh.Session, keys: Keys, kind: str) -> list[str]:
+    """The ids of the run's processes of ``kind`` online now (their liveliness tokens)."""
+    replies = session.liveliness().get(keys.alive(kind, "*"), timeout=2.0)
+    return [str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok is not None]

@@ -17,7 +17,7 @@ from population_store.protocol import RunConfig
 from population_store.sqlite_store import SqliteStore
 from scenarios import load_scenario
 from tests.cluster import Cluster
-from tests.helpers import ATEAMS, free_port, start_sleep_run, wait_for
+from tests.helpers import ATEAMS, free_port, online, start_sleep_run, wait_for
 
 pytestmark = pytest.mark.faults
 
@@ -269,10 +269,6 @@ def test_each_agent_killed_the_search_goes_on_and_a_restart_rejoins(tmp_path: Pa
     try:
         with open_session(BusOptions(connect=(endpoint,)), deadline_s=30) as s:
 
-            def online(kind: str) -> list[str]:
-                replies = s.liveliness().get(f"{keys.root}/alive/{kind}/*", timeout=2.0)
-                return [str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok is not None]
-
             def evaluations() -> int:
                 return (
                     sqlite3.connect(out / "store.sqlite")
@@ -282,10 +278,10 @@ def test_each_agent_killed_the_search_goes_on_and_a_restart_rejoins(tmp_path: Pa
 
             wait_for(lambda: evaluations() >= 20, 60, "a first population")  # then the GA can go on alone
             for kind in AGENT_KINDS:
-                (ident,) = wait_for(lambda k=kind: online(k), 30, f"{kind} online")
+                (ident,) = wait_for(lambda k=kind: online(s, keys, k), 30, f"{kind} online")
                 pid = int(ident.split("-")[1])
                 subprocess.run(["kill", "-9", str(pid)], check=True)
-                wait_for(lambda k=kind: online(k) == [], 10, f"{kind} gone")
+                wait_for(lambda k=kind: online(s, keys, k) == [], 10, f"{kind} gone")
                 n = evaluations()
                 wait_for(lambda n=n: evaluations() > n + 5, 30, f"the search to go on without {kind}")
                 restarted.append(
@@ -295,7 +291,7 @@ def test_each_agent_killed_the_search_goes_on_and_a_restart_rejoins(tmp_path: Pa
                         stderr=subprocess.DEVNULL,
                     )
                 )
-                wait_for(lambda k=kind: len(online(k)) == 1, 30, f"{kind} back online")
+                wait_for(lambda k=kind: len(online(s, keys, k)) == 1, 30, f"{kind} back online")
         team.wait(180)
         for p in restarted:
             p.wait(30)

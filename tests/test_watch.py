@@ -10,7 +10,7 @@ import pytest
 
 from population_store.bus import BusOptions, Keys, open_session, request
 from population_store.protocol import Stats, StopReply, StopRequest, decode
-from tests.helpers import ATEAMS, free_port, start_sleep_run, wait_for
+from tests.helpers import ATEAMS, free_port, online, start_sleep_run, wait_for
 
 ROLES = ("store", "worker", "constructor", "ga", "nm", "compass", "sweep", "destroyer")
 
@@ -38,13 +38,7 @@ def test_watch_once_and_live(tmp_path: Path) -> None:
             # this test, its detail not kept; of its assertions without a message, the roles'
             # is the one a slow start explains.)
             for role in ROLES:
-                wait_for(
-                    lambda r=role: any(
-                        x.ok is not None for x in s.liveliness().get(Keys(run).alive(r, "*"), timeout=2.0)
-                    ),
-                    30,
-                    f"{role} online",
-                )
+                wait_for(lambda r=role: online(s, Keys(run), r), 30, f"{role} online")
         once = subprocess.run(
             [*ATEAMS, "watch", "--connect", endpoint, "--run", run, "--once"],
             capture_output=True,
