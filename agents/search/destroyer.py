@@ -112,7 +112,6 @@ def to_remove(members: list[Member], capacity: int, span: np.ndarray) -> tuple[l
         drop += infeasible
         if infeasible:
             reasons.append(f"{len(infeasible)} infeasible")
-    kept: list[Member] = []
     crowded = 0
     crowds = Crowding(members, span)
     dropping = set(drop)
@@ -124,7 +123,7 @@ def to_remove(members: list[Member], capacity: int, span: np.ndarray) -> tuple[l
             crowded += 1
         else:
             crowds.keep(i)
-            kept.append(m)
+    kept = [members[i] for i in crowds.kept]
     if crowded:
         reasons.append(f"{crowded} crowded")
     if len(kept) > capacity:
