@@ -20,7 +20,9 @@ from pydantic import (
     field_validator,
 )
 
-VERSION = 1
+# 2: the worker's ``renew`` (a store of version 1 has none). Raised with each change of the
+# message set, so that processes of two releases refuse each other at once, saying why.
+VERSION = 2
 MAX_MESSAGE_BYTES = 1 << 20
 M = TypeVar("M", bound=BaseModel)
 
@@ -48,7 +50,7 @@ def check_name(value: str, what: str = "run id") -> str:
 
 class Message(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
-    v: Literal[1] = VERSION
+    v: Literal[2] = VERSION
     run: Name
 
 
@@ -298,7 +300,10 @@ def decode(data: bytes, model: type[M], run: str | None = None) -> M:
     if not isinstance(raw, dict):
         raise ProtocolError(f"expected a map, got {type(raw).__name__}")
     if raw.get("v") != VERSION:
-        raise ProtocolError(f"unsupported message version {raw.get('v')!r} (this is {VERSION})")
+        raise ProtocolError(
+            f"unsupported message version {raw.get('v')!r} (this is {VERSION}): "
+            "a run's processes must all be of one ateams release"
+        )
     if run is not None and raw.get("run") != run:
         raise ProtocolError(f"message for run {raw.get('run')!r}, this is run {run!r}")
     try:

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from agents.run import AGENT_KINDS
-from population_store.protocol import RunConfig
+from population_store.protocol import VERSION, RunConfig
 from population_store.sqlite_store import SqliteStore
 from scenarios import load_scenario
 from tests.cluster import Cluster
@@ -325,8 +325,8 @@ def test_garbage_on_every_key_agents_and_workers_listen_on(cluster: Cluster) -> 
     junk = [
         b"\xc1\xc1",
         msgpack.packb({"v": 7, "run": cluster.run}),
-        msgpack.packb({"v": 1, "run": "other"}),
-        msgpack.packb({"v": 1, "run": cluster.run, "action": "explode", "reason": 1}),
+        msgpack.packb({"v": VERSION, "run": "other"}),
+        msgpack.packb({"v": VERSION, "run": cluster.run, "action": "explode", "reason": 1}),
     ]
     for _ in range(25):
         for key in (k.population, k.control, k.queued, k.evaluated("*"), k.stats):
@@ -419,10 +419,16 @@ def test_forged_results_and_names_are_refused_and_the_run_survives(cluster: Clus
         ({**good, "dropped": [msgpack.ExtType(5, b"x")]}, "not JSON data: Object of type bytes"),
     ]
     for evaluation, reason in forged:
-        raw = {"v": 1, "run": cluster.run, "worker": "forger", "job_id": lease.job.job_id, "key": key}
+        raw = {"v": VERSION, "run": cluster.run, "worker": "forger", "job_id": lease.job.job_id, "key": key}
         assert reason in refusal(cluster.keys.complete, {**raw, "evaluation": evaluation})
     for name in ("", "bad#agent", "a/b", "**"):
-        raw = {"v": 1, "run": cluster.run, "agent": name, "kind": "ga", "candidates": [lease.job.params]}
+        raw = {
+            "v": VERSION,
+            "run": cluster.run,
+            "agent": name,
+            "kind": "ga",
+            "candidates": [lease.job.params],
+        }
         (reply,) = list(cluster.session.get(cluster.keys.submit, payload=msgpack.packb(raw), timeout=10))
         assert (
             reply.err is not None

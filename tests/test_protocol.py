@@ -12,6 +12,7 @@ from pydantic import ValidationError
 
 from population_store.protocol import (
     MAX_MESSAGE_BYTES,
+    VERSION,
     CompleteRequest,
     LeaseRequest,
     ProtocolError,
@@ -33,11 +34,11 @@ def test_round_trip() -> None:
     [
         (b"\xc1\xff garbage", "not msgpack"),
         (msgpack.packb([1, 2, 3]), "expected a map"),
-        (msgpack.packb({"v": 2, "run": "r1", "worker": "w"}), "unsupported message version 2"),
+        (msgpack.packb({"v": 1, "run": "r1", "worker": "w"}), "version 1 .* one ateams release"),
         (msgpack.packb({"run": "r1", "worker": "w"}), "unsupported message version None"),
-        (msgpack.packb({"v": 1, "run": "other", "worker": "w"}), "for run 'other', this is run 'r1'"),
-        (msgpack.packb({"v": 1, "run": "r1"}), "invalid LeaseRequest: worker: Field required"),
-        (msgpack.packb({"v": 1, "run": "r1", "worker": "w", "extra": 1}), "extra: Extra inputs"),
+        (msgpack.packb({"v": VERSION, "run": "other", "worker": "w"}), "for run 'other', this is run 'r1'"),
+        (msgpack.packb({"v": VERSION, "run": "r1"}), "invalid LeaseRequest: worker: Field required"),
+        (msgpack.packb({"v": VERSION, "run": "r1", "worker": "w", "extra": 1}), "extra: Extra inputs"),
         (b"\x00" * (MAX_MESSAGE_BYTES + 1), "exceeds"),
     ],
 )
@@ -70,7 +71,7 @@ def test_names_that_are_not_one_key_chunk_are_refused(name: str) -> None:
     """A run, agent or worker id becomes one chunk of a zenoh key: a '/', a wildcard or an
     empty chunk would make an invalid key or reach other runs' keys."""
     with pytest.raises(ProtocolError, match="String should match pattern"):
-        decode(msgpack.packb({"v": 1, "run": "r1", "worker": name}), LeaseRequest, run="r1")
+        decode(msgpack.packb({"v": VERSION, "run": "r1", "worker": name}), LeaseRequest, run="r1")
     with pytest.raises(ValueError, match="use 1-64 letters"):
         check_name(name, "agent")
 
@@ -78,12 +79,12 @@ def test_names_that_are_not_one_key_chunk_are_refused(name: str) -> None:
 def test_good_names_pass() -> None:
     for name in ("r1", "ga-host.example.org-1234", "run_2026.12.16", "x" * 64):
         assert check_name(name) == name
-        assert decode(msgpack.packb({"v": 1, "run": "r1", "worker": name}), LeaseRequest, run="r1")
+        assert decode(msgpack.packb({"v": VERSION, "run": "r1", "worker": name}), LeaseRequest, run="r1")
 
 
 def _complete(evaluation: dict) -> bytes:
     return msgpack.packb(
-        {"v": 1, "run": "r1", "worker": "w", "job_id": 1, "key": "k", "evaluation": evaluation}
+        {"v": VERSION, "run": "r1", "worker": "w", "job_id": 1, "key": "k", "evaluation": evaluation}
     )
 
 

@@ -15,6 +15,7 @@ import zenoh
 
 from population_store.bus import BusConfigError, BusOptions, Keys, open_session, request, request_retry
 from population_store.protocol import (
+    VERSION,
     Member,
     PopulationRequest,
     PopulationSnapshot,
@@ -211,7 +212,8 @@ def test_store_rejects_bad_messages_and_keeps_serving(tmp_path: Path) -> None:
             rng = random.Random(7)
             fuzz = [rng.randbytes(rng.randrange(0, 300)) for _ in range(100)]
             fuzz += [
-                msgpack.packb({"v": 1, "run": run, rng.choice("abcxyz"): rng.random()}) for _ in range(100)
+                msgpack.packb({"v": VERSION, "run": run, rng.choice("abcxyz"): rng.random()})
+                for _ in range(100)
             ]
             for key in (
                 keys.submit,
@@ -231,6 +233,11 @@ def test_store_rejects_bad_messages_and_keeps_serving(tmp_path: Path) -> None:
                 kind="t",
                 candidates=[[float("nan"), 1, 2, 3, 4, 5, 1], [4.99, 11.65, 14.70, 4.02, 99, 20, 1]],
             )
+            # A worker of the release before (version 1) asking for a job is told why not.
+            old = msgpack.packb({"v": 1, "run": run, "worker": "w-old"})
+            (answer,) = s.get(keys.jobs, payload=old, timeout=5.0)
+            assert answer.err is not None
+            assert "version 1" in (why := answer.err.payload.to_string()) and "one ateams release" in why
             reply = request(s, keys.submit, nan, SubmitReply)
             assert "not a finite number" in reply.items[0].error and "w1 = 99" in reply.items[1].error
             again = request(s, keys.submit, good, SubmitReply)
