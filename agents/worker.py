@@ -1,9 +1,10 @@
 """``ateams worker``: lease jobs, evaluate them, return each result until acknowledged.
 
 The solves run in a child process (``agents/solver_process.py``); the worker waits on it, and
-every third of the lease meanwhile renews the job's lease (``renew``), so a solve longer than
-the lease is not handed to a second worker. A hung worker still loses its job: a stopped
-process renews nothing, and a solve is killed past ``solve_limit_s``."""
+every third of the lease meanwhile renews the job's lease (``Renewer``, without waiting for the
+store's answer), so a solve longer than the lease is not handed to a second worker. A hung
+worker still loses its job: a stopped process renews nothing, and a solve is killed past
+``solve_limit_s``."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ import zenoh
 from agents.evaluators import evaluate_safely, failed_result
 from agents.process import exit_on_sigterm
 from agents.solver_process import SOLVE_LIMIT_S, SolveCancelled, SolverDied, SolverProcess
-from population_store.bus import JOIN_S, BusOptions, Keys, open_session, request, request_retry
+from population_store.bus import JOIN_S, BusOptions, Keys, open_session, request_retry
 from population_store.protocol import (
     CompleteReply,
     CompleteRequest,
@@ -32,6 +33,7 @@ from population_store.protocol import (
     RenewRequest,
     RunConfig,
     decode,
+    encode,
 )
 
 log = logging.getLogger("ateams.worker")
@@ -64,6 +66,58 @@ def deliver(
                 raise
             log.warning("run stopped: the result of job %d (%s) was not delivered", req.job_id, req.key)
             return None
+
+
+class Renewer:
+    """A job's lease renewed without waiting for the store's answer: each call asks once and
+    says whether the job is still held as far as the answers so far tell (True until one says
+    it is not: done elsewhere, or leased again). Why: the renewal is asked on the worker's one
+    thread, between its polls of the solver process, and a request that waited for its reply
+    (up to 5 s from a slow store) held up the worker's noticing the solve's answer that long
+    (a review's finding). An answer that does not come is logged; the lease may run out then,
+    which the store's rules allow for."""
+
+    def __init__(
+        self, session: zenoh.Session, keys: Keys, run: str, worker_id: str, timeout_s: float
+    ) -> None:
+        self.session, self.key, self.run, self.worker = session, keys.renew, run, worker_id
+        self.timeout_s = timeout_s
+        self.released: set[int] = set()  # jobs the store said this worker no longer holds
+        self.lock = threading.Lock()
+
+    def __call__(self, job_id: int) -> bool:
+        with self.lock:
+            if job_id in self.released:
+                return False
+        msg = RenewRequest(run=self.run, worker=self.worker, job_id=job_id)
+        replies: list[zenoh.Reply] = []
+
+        def done() -> None:  # the query is over (answered, timed out, or nobody to answer)
+            if not replies:
+                log.warning("could not renew the lease of job %d: nobody answers", job_id)
+
+        self.session.get(
+            self.key,
+            handler=zenoh.handlers.Callback(lambda r: (replies.append(r), self.heard(job_id, r)), done),
+            payload=encode(msg),
+            timeout=self.timeout_s,
+        )
+        return True
+
+    def heard(self, job_id: int, reply: zenoh.Reply) -> None:
+        """A reply to a renewal (on zenoh's thread)."""
+        if reply.ok is None:
+            why = reply.err.payload.to_string() if reply.err is not None else "no answer"
+            log.warning("could not renew the lease of job %d: %s", job_id, why)
+            return
+        try:
+            renewed = decode(reply.ok.payload.to_bytes(), RenewReply, run=self.run).renewed
+        except ProtocolError as exc:
+            log.warning("dropped a renewal's reply for job %d: %s", job_id, exc)
+            return
+        if not renewed:
+            with self.lock:
+                self.released.add(job_id)
 
 
 def solve_limit_s(scenario: dict) -> float:
@@ -135,13 +189,7 @@ def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: 
                 solver.load(config.scenario, solve_limit_s(config.scenario))
                 every_s = config.lease_s / 3
 
-                def renew(job_id: int) -> bool:
-                    msg = RenewRequest(run=run, worker=worker_id, job_id=job_id)
-                    # Waited for on the worker's one thread, between polls of the solve: at most
-                    # the time between renewals, so two of them fit in a lease.
-                    wait_s = min(5.0, every_s)
-                    return request(session, keys.renew, msg, RenewReply, timeout_s=wait_s).renewed
-
+                renew = Renewer(session, keys, run, worker_id, timeout_s=min(5.0, every_s))
                 log.info("worker %s serving run %s (%s)", worker_id, run, evaluator)
                 stop = threading.Event()
                 done = serve_jobs(

@@ -4,6 +4,7 @@ and nothing was recorded twice (a job may run again; only one result counts)."""
 from __future__ import annotations
 
 import json
+import logging
 import signal
 import subprocess
 import sys
@@ -13,7 +14,8 @@ from pathlib import Path
 import pytest
 
 from agents.run import AGENT_KINDS
-from population_store.protocol import VERSION, RunConfig
+from population_store.bus import request_retry
+from population_store.protocol import VERSION, LeaseReply, LeaseRequest, RunConfig
 from population_store.sqlite_store import SqliteStore
 from scenarios import load_scenario
 from tests.cluster import Cluster
@@ -67,6 +69,44 @@ def test_a_real_solve_longer_than_its_lease_keeps_the_job(tmp_path: Path) -> Non
         assert "already done elsewhere" not in log and "did not renew" not in log
     finally:
         c.close()
+
+
+def test_a_renewal_is_asked_without_waiting_and_a_silent_store_holds_nothing_up(
+    cluster: Cluster, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The worker renews its lease between polls of its solve (``Renewer``): a renewal is asked
+    and the call returns, the store's answer taken when it comes. A job the worker does not hold
+    is refused and its renewals end; a stopped store (SIGSTOP: its link stays up) holds the
+    call up for nothing, and its silence is logged. Waited for, as before, a renewal from a
+    silent store took its whole timeout, and the worker noticed its solve's answer that late."""
+    from agents.worker import Renewer
+
+    cluster.submit(1)
+    ask = LeaseRequest(run=cluster.run, worker="w1")
+    job = request_retry(cluster.session, cluster.keys.jobs, ask, LeaseReply).job
+    assert job is not None
+
+    def lease_until() -> float:
+        ((until,),) = cluster.db_rows(f"SELECT lease_until FROM jobs WHERE job_id = {job.job_id}")
+        return until
+
+    first = lease_until()
+    renew = Renewer(cluster.session, cluster.keys, cluster.run, "w1", timeout_s=2.0)
+    assert renew(job.job_id)
+    wait_for(lambda: lease_until() > first, 10, "the store to renew the lease")
+    assert renew(job.job_id + 1)  # a job nobody holds: the answer comes after the call
+    wait_for(lambda: not renew(job.job_id + 1), 10, "the store to refuse a job the worker does not hold")
+    assert renew(job.job_id)  # its own job is still held
+    cluster.kill("store", signal.SIGSTOP)
+    try:
+        with caplog.at_level(logging.WARNING, logger="ateams.worker"):
+            t0 = time.monotonic()
+            assert renew(job.job_id)
+            took = time.monotonic() - t0
+            wait_for(lambda: f"could not renew the lease of job {job.job_id}" in caplog.text, 15, "a warning")
+    finally:
+        cluster.kill("store", signal.SIGCONT)
+    assert took < 1.0, f"the renewal waited {took:.2f} s for a silent store (its timeout 2 s)"
 
 
 def test_a_plan_that_kills_its_solver_is_recorded_failed_and_the_worker_lives(cluster: Cluster) -> None:
