@@ -85,6 +85,12 @@ class Renewer:
         self.released: set[int] = set()  # jobs the store said this worker no longer holds
         self.lock = threading.Lock()
 
+    def forget(self, job_id: int) -> None:
+        """A job leased (again) to this worker: an earlier refusal of it no longer holds (its
+        lease ran out, its result was not taken, and the store leased it here once more)."""
+        with self.lock:
+            self.released.discard(job_id)
+
     def __call__(self, job_id: int) -> bool:
         with self.lock:
             if job_id in self.released:
@@ -94,7 +100,7 @@ class Renewer:
 
         def done() -> None:  # the query is over (answered, timed out, or nobody to answer)
             if not replies:
-                log.warning("could not renew the lease of job %d: nobody answers", job_id)
+                log.warning("could not renew the lease of job %d: no answer", job_id)
 
         self.session.get(
             self.key,
@@ -107,7 +113,7 @@ class Renewer:
     def heard(self, job_id: int, reply: zenoh.Reply) -> None:
         """A reply to a renewal (on zenoh's thread)."""
         if reply.ok is None:
-            why = reply.err.payload.to_string() if reply.err is not None else "no answer"
+            why = reply.err.payload.to_bytes().decode("utf-8", "replace") if reply.err else "no answer"
             log.warning("could not renew the lease of job %d: %s", job_id, why)
             return
         try:
@@ -140,13 +146,23 @@ class JobSolver:
     is leased again."""
 
     def __init__(
-        self, solver: SolverProcess, renew: Callable[[int], bool], every_s: float, stop: threading.Event
+        self,
+        solver: SolverProcess,
+        renew: Callable[[int], bool],
+        every_s: float,
+        stop: threading.Event,
+        forget: Callable[[int], None] | None = None,
     ) -> None:
+        """``renew(job_id)``: whether the job is still held (False ends its renewals);
+        ``forget(job_id)``, called as a job begins: what ``renew`` knew of that job before."""
         self.solver, self.renew, self.every_s, self.stop = solver, renew, every_s, stop
+        self.forget = forget
 
     def __call__(self, job: Job) -> dict | None:
         """The job's result, or None when the run stopped while it was solved (given up)."""
         holding = True
+        if self.forget is not None:
+            self.forget(job.job_id)
 
         def tick() -> bool:
             nonlocal holding
@@ -193,7 +209,7 @@ def run_worker(opts: BusOptions, run: str, evaluator: str = "inner", worker_id: 
                 log.info("worker %s serving run %s (%s)", worker_id, run, evaluator)
                 stop = threading.Event()
                 done = serve_jobs(
-                    session, keys, run, worker_id, JobSolver(solver, renew, every_s, stop), stop
+                    session, keys, run, worker_id, JobSolver(solver, renew, every_s, stop, renew.forget), stop
                 )
                 log.info("worker %s: %d jobs done", worker_id, done)
             finally:

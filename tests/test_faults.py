@@ -94,19 +94,32 @@ def test_a_renewal_is_asked_without_waiting_and_a_silent_store_holds_nothing_up(
     renew = Renewer(cluster.session, cluster.keys, cluster.run, "w1", timeout_s=2.0)
     assert renew(job.job_id)
     wait_for(lambda: lease_until() > first, 10, "the store to renew the lease")
-    assert renew(job.job_id + 1)  # a job nobody holds: the answer comes after the call
-    wait_for(lambda: not renew(job.job_id + 1), 10, "the store to refuse a job the worker does not hold")
-    assert renew(job.job_id)  # its own job is still held
+    other = job.job_id + 1  # a job nobody holds: refused, the answer coming after the call
+    assert renew(other)
+    wait_for(lambda: not renew(other), 10, "the store to refuse a job the worker does not hold")
+    renew.forget(other)  # leased here (again) since: asked once more
+    assert renew(other)
+    second = lease_until()
+    assert renew(job.job_id)
+    wait_for(lambda: lease_until() > second, 10, "the store to renew the lease again")
     cluster.kill("store", signal.SIGSTOP)
     try:
+        caplog.clear()
         with caplog.at_level(logging.WARNING, logger="ateams.worker"):
             t0 = time.monotonic()
             assert renew(job.job_id)
             took = time.monotonic() - t0
-            wait_for(lambda: f"could not renew the lease of job {job.job_id}" in caplog.text, 15, "a warning")
+
+            def warned() -> list[str]:
+                return [
+                    r.getMessage() for r in caplog.records if f"lease of job {job.job_id}" in r.getMessage()
+                ]
+
+            wait_for(warned, 15, "the silence to be logged")
     finally:
         cluster.kill("store", signal.SIGCONT)
     assert took < 1.0, f"the renewal waited {took:.2f} s for a silent store (its timeout 2 s)"
+    assert len(warned()) == 1 and "could not renew" in warned()[0]
 
 
 def test_a_plan_that_kills_its_solver_is_recorded_failed_and_the_worker_lives(cluster: Cluster) -> None:

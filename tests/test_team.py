@@ -177,13 +177,17 @@ def test_attach_an_improver_and_join_late(tmp_path: Path) -> None:
     assert extra.returncode == 0 and _leftovers(run) == []
 
 
-def test_store_rejects_bad_messages_and_keeps_serving(tmp_path: Path) -> None:
+def test_store_rejects_bad_messages_and_keeps_serving(tmp_path: Path, capsys) -> None:
     """Garbage, another version, another run, oversize and out-of-range plans: each gets an
-    error reply (or a per-candidate error), and the store goes on answering."""
+    error reply (or a per-candidate error), and the store goes on answering. A process of the
+    release before is told why in one line."""
     import random
 
     import msgpack
+    import typer
+    from pydantic import BaseModel
 
+    from agents.cli.errors import one_line_errors
     from agents.run import Team
     from population_store.protocol import RunConfig, SubmitReply, SubmitRequest, encode
     from population_store.sqlite_store import SqliteStore
@@ -238,6 +242,20 @@ def test_store_rejects_bad_messages_and_keeps_serving(tmp_path: Path) -> None:
             (answer,) = s.get(keys.jobs, payload=old, timeout=5.0)
             assert answer.err is not None
             assert "version 1" in (why := answer.err.payload.to_string()) and "one ateams release" in why
+
+            class OldConfigRequest(BaseModel):  # the release before's, as its worker sends it
+                v: int = 1
+                run: str
+
+            @one_line_errors
+            def old_join() -> RunConfig:
+                return request(s, keys.config, OldConfigRequest(run=run), RunConfig)
+
+            with pytest.raises(typer.Exit) as info:
+                old_join()
+            assert info.value.exit_code == 2  # a setup error: asking again will not help
+            (line,) = capsys.readouterr().err.strip().splitlines()
+            assert line.startswith("ateams: error: ateams/itest-bad/config: unsupported message version 1")
             reply = request(s, keys.submit, nan, SubmitReply)
             assert "not a finite number" in reply.items[0].error and "w1 = 99" in reply.items[1].error
             again = request(s, keys.submit, good, SubmitReply)

@@ -18,6 +18,7 @@ import typer
 from pydantic import ValidationError
 
 from inner_solver.plan import ParamError
+from population_store.protocol import ProtocolError
 from scenarios.loader import ScenarioError, describe_validation_error
 
 P = ParamSpec("P")
@@ -75,6 +76,8 @@ def one_line_errors(fn: Callable[P, R]) -> Callable[P, R]:
             raise fail(str(exc)) from None
         except ValidationError as exc:
             raise fail(describe_validation_error(exc)) from None
+        except ProtocolError as exc:  # a store of another release, say: asking again will not help
+            raise fail(str(exc)) from None
         except BrokenPipeError:  # a ConnectionError too: the reader left (``| head``), not an error
             raise
         except ConnectionError as exc:  # no router to reach, or the one started has exited
