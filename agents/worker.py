@@ -19,7 +19,7 @@ import zenoh
 from agents.evaluators import evaluate_safely, failed_result
 from agents.process import exit_on_sigterm
 from agents.solver_process import SOLVE_LIMIT_S, SolveCancelled, SolverDied, SolverProcess
-from population_store.bus import JOIN_S, BusOptions, Keys, open_session, request_retry
+from population_store.bus import JOIN_S, BusOptions, Keys, decoded_reply, open_session, request_retry
 from population_store.protocol import (
     CompleteReply,
     CompleteRequest,
@@ -112,14 +112,10 @@ class Renewer:
 
     def heard(self, job_id: int, reply: zenoh.Reply) -> None:
         """A reply to a renewal (on zenoh's thread)."""
-        if reply.ok is None:
-            why = reply.err.payload.to_bytes().decode("utf-8", "replace") if reply.err else "no answer"
-            log.warning("could not renew the lease of job %d: %s", job_id, why)
-            return
         try:
-            renewed = decode(reply.ok.payload.to_bytes(), RenewReply, run=self.run).renewed
-        except ProtocolError as exc:
-            log.warning("dropped a renewal's reply for job %d: %s", job_id, exc)
+            renewed = decoded_reply(reply, self.key, RenewReply, self.timeout_s, run=self.run).renewed
+        except (ProtocolError, TimeoutError) as exc:
+            log.warning("could not renew the lease of job %d: %s", job_id, exc)
             return
         if not renewed:
             with self.lock:

@@ -258,13 +258,22 @@ def request(
     """One query, one decoded reply; raises ProtocolError or TimeoutError."""
     replies = session.get(key, payload=encode(msg), timeout=timeout_s)
     for reply in replies:
-        if reply.ok is not None:
-            return decode(reply.ok.payload.to_bytes(), reply_type)
-        err = reply.err.payload.to_bytes().decode("utf-8", "replace") if reply.err else "unknown error"
-        if err == "Timeout":
-            raise TimeoutError(f"{key}: no answer within {timeout_s} s")
-        raise ProtocolError(f"{key}: {err}")
+        return decoded_reply(reply, key, reply_type, timeout_s)
     raise TimeoutError(f"{key}: nobody answers (is the store running, and is the run id right?)")
+
+
+def decoded_reply(
+    reply: zenoh.Reply, key: str, reply_type: type[M], timeout_s: float, run: str | None = None
+) -> M:
+    """A query's reply decoded (of ``run``, if given); raises ProtocolError for an error reply
+    or one that is not ours, TimeoutError for zenoh's timeout. ``request`` reads its reply with
+    it, and so does a worker's renewal, whose replies come to a callback."""
+    if reply.ok is not None:
+        return decode(reply.ok.payload.to_bytes(), reply_type, run=run)
+    err = reply.err.payload.to_bytes().decode("utf-8", "replace") if reply.err else "unknown error"
+    if err == "Timeout":
+        raise TimeoutError(f"{key}: no answer within {timeout_s} s")
+    raise ProtocolError(f"{key}: {err}")
 
 
 def request_retry(
