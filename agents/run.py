@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.lifetime import die_with_parent
+from agents.zygote import Forked, Zygote, ZygoteError
 from population_store.bus import (
     CONNECT_ENV,
     BusOptions,
@@ -123,17 +124,45 @@ def start_child(
 
 @dataclass
 class Team:
-    """The child processes of one run, stopped together."""
+    """The child processes of one run, stopped together. Forked from a zygote of the team's
+    (``agents/zygote.py``: the package imported once, not once a process) unless ``fork`` is
+    off or the zygote cannot fork, when each is a new interpreter (``start_child``)."""
 
-    procs: list[tuple[str, subprocess.Popen]] = field(default_factory=list)
+    procs: list[tuple[str, subprocess.Popen | Forked]] = field(default_factory=list)
     log_dir: Path | None = None
     env: dict[str, str] = field(default_factory=dict)  # added to the children's environment
+    fork: bool = True
+    zygote: Zygote | None = None
 
-    def start(self, name: str, args: list[str]) -> subprocess.Popen:
+    def prepare(self) -> None:
+        """Start the zygote now, so that its imports overlap what the caller does before the
+        first ``start``."""
+        if self.fork and self.zygote is None and sys.platform.startswith("linux"):
+            try:
+                # The team's environment is the zygote's, so each child's /proc/PID/environ
+                # shows it (os.environ, set again in each fork, is the child's own), and
+                # SPT_NOENV keeps setproctitle from writing its titles over it.
+                self.zygote = Zygote(child_env({**self.env, "SPT_NOENV": "1"}))
+            except ZygoteError as exc:
+                self._no_fork(exc)
+
+    def start(self, name: str, args: list[str]) -> subprocess.Popen | Forked:
         log = self.log_dir / f"{name}.log" if self.log_dir else None
-        p = start_child([sys.executable, "-m", "agents.cli.main", *args], log, self.env)
+        self.prepare()
+        p: subprocess.Popen | Forked | None = None
+        if self.zygote is not None:
+            try:
+                p = self.zygote.start(args, log, child_env(self.env))
+            except ZygoteError as exc:
+                self._no_fork(exc)
+        if p is None:
+            p = start_child([sys.executable, "-m", "agents.cli.main", *args], log, self.env)
         self.procs.append((name, p))
         return p
+
+    def _no_fork(self, exc: ZygoteError) -> None:
+        log.warning("the team's processes start as new interpreters: the fork server %s", exc)
+        self.fork, self.zygote = False, None
 
     def stop(self, grace_s: float = 5.0) -> None:
         for _, p in self.procs:
@@ -146,6 +175,9 @@ class Team:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+        if self.zygote is not None:
+            self.zygote.close()
+            self.zygote = None
 
 
 def run_team(
@@ -157,8 +189,10 @@ def run_team(
     progress: bool = True,
     resume: bool = False,
     agent_kinds: tuple[str, ...] = AGENT_KINDS,
+    fork: bool = True,
 ) -> dict:
-    """Run a search to its end and write ``out/result.json``; return that result."""
+    """Run a search to its end and write ``out/result.json``; return that result. ``fork``
+    off starts each process as a new interpreter (``Team``), for ``bench/startup.py``."""
     wait_s = max(connect_deadline_s(), ROUTER_WAIT_S)  # a bad $ATEAMS_CONNECT_S: before anything is made
     if listen:
         check_endpoints([listen])  # a bad --listen too: a run made first blocked the next
@@ -177,7 +211,8 @@ def run_team(
     bus = ["--connect", endpoint, "--run", run]
     # The children start beside the router (below): they retry reaching it for as long as this
     # process waits for it, so a router slow to start fails here, with its log named.
-    team = Team(log_dir=out, env={CONNECT_ENV: str(wait_s)})
+    team = Team(log_dir=out, env={CONNECT_ENV: str(wait_s)}, fork=fork)
+    team.prepare()
     started = time.monotonic()
     print(f"run {run}: endpoint {endpoint}  (join with: --connect {endpoint} --run {run})", flush=True)
     interrupted = False
