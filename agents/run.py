@@ -122,11 +122,15 @@ def start_child(
             out.close()
 
 
+FORK_ENV = "ATEAMS_FORK"  # 0: a team's processes are new interpreters, not forks of its zygote
+
+
 @dataclass
 class Team:
     """The child processes of one run, stopped together. Forked from a zygote of the team's
     (``agents/zygote.py``: the package imported once, not once a process) unless ``fork`` is
-    off or the zygote cannot fork, when each is a new interpreter (``start_child``)."""
+    off ($ATEAMS_FORK=0 too) or the zygote cannot fork, when each is a new interpreter
+    (``start_child``)."""
 
     procs: list[tuple[str, subprocess.Popen | Forked]] = field(default_factory=list)
     log_dir: Path | None = None
@@ -137,23 +141,27 @@ class Team:
     def prepare(self) -> None:
         """Start the zygote now, so that its imports overlap what the caller does before the
         first ``start``."""
-        if self.fork and self.zygote is None and sys.platform.startswith("linux"):
+        if os.environ.get(FORK_ENV, "1") == "0" or not sys.platform.startswith("linux"):
+            self.fork = False
+        if self.fork and self.zygote is None:
             try:
-                # The team's environment is the zygote's, so each child's /proc/PID/environ
-                # shows it (os.environ, set again in each fork, is the child's own), and
-                # SPT_NOENV keeps setproctitle from writing its titles over it.
-                self.zygote = Zygote(child_env({**self.env, "SPT_NOENV": "1"}))
+                # The children's environment is the zygote's, so what they import reads theirs
+                # and each one's /proc/PID/environ shows it.
+                self.zygote = Zygote(child_env(self.env))
             except ZygoteError as exc:
                 self._no_fork(exc)
 
     def start(self, name: str, args: list[str]) -> subprocess.Popen | Forked:
         log = self.log_dir / f"{name}.log" if self.log_dir else None
         self.prepare()
+        env = child_env(self.env)
         p: subprocess.Popen | Forked | None = None
-        if self.zygote is not None:
+        if self.zygote is not None and env == self.zygote.env:  # else a new interpreter reads it
             try:
-                p = self.zygote.start(args, log, child_env(self.env))
+                p = self.zygote.start(args, log, env)
             except ZygoteError as exc:
+                if self.zygote.children:  # they died with it: the team cannot go on as it is
+                    raise TeamError(f"the fork server of the team's processes {exc}") from None
                 self._no_fork(exc)
         if p is None:
             p = start_child([sys.executable, "-m", "agents.cli.main", *args], log, self.env)
@@ -212,11 +220,11 @@ def run_team(
     # The children start beside the router (below): they retry reaching it for as long as this
     # process waits for it, so a router slow to start fails here, with its log named.
     team = Team(log_dir=out, env={CONNECT_ENV: str(wait_s)}, fork=fork)
-    team.prepare()
     started = time.monotonic()
     print(f"run {run}: endpoint {endpoint}  (join with: --connect {endpoint} --run {run})", flush=True)
     interrupted = False
     try:
+        team.prepare()
         router = team.start("router", ["router", "--listen", endpoint])
         # The rest start beside the router, not once it listens: each process spends about half
         # a second of CPU importing before it connects (retrying until the router answers), and

@@ -5,7 +5,8 @@ seed, the run's first evaluations the two ways, one after the other, each pair r
 time from the run's creation to its first evaluation and to its Nth, and the CPU the whole run
 took (this process's children: the team, its zygote, the workers' solvers). Evaluations are the
 search's own (deterministic inner budget), so both ways evaluate the same plans but for the
-agents' timing.
+agents' timing. A first run of each team is not counted (the page cache warm for both ways), and
+the ratios are of the medians.
 
     python -m bench.startup                  # writes bench/results/startup.md (about 2 min)
 """
@@ -19,7 +20,8 @@ import statistics
 import tempfile
 from pathlib import Path
 
-from agents.run import run_config, run_team
+from agents.run import Team, run_config, run_team
+from agents.zygote import Forked
 from bench.machine import add_out_argument, report_header, write_report
 
 TEAMS = {"ateams": None, "baseline": ("baseline",)}  # None: the A-Team's own kinds
@@ -46,17 +48,31 @@ def one(team: str, fork: bool, args: argparse.Namespace, out: Path) -> dict:
     )
     kinds = TEAMS[team]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    r = run_team(
+    run_team(
         cfg, out, args.workers, None, progress=False, fork=fork, **({"agent_kinds": kinds} if kinds else {})
     )
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     times = created_times(out / "store.sqlite")
+    if len(times) < args.nth:
+        raise SystemExit(f"{team}: {len(times)} evaluations, fewer than --nth {args.nth}")
     return {
         "first_s": times[0],
-        "nth_s": times[min(args.nth, len(times)) - 1],
+        "nth_s": times[args.nth - 1],
         "cpu_s": (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime),
-        "wall_s": r["wall_time_s"],
     }
+
+
+def check_forks(root: Path) -> None:
+    """The fork runs must fork: a zygote that refuses (threads after its imports, say) falls back
+    to new interpreters with only a warning, and its runs would be reported as forks."""
+    team = Team(log_dir=root)
+    try:
+        if not isinstance(team.start("check", ["--help"]), Forked):
+            raise SystemExit(
+                "the team's zygote does not fork here (see the warning above): nothing to compare"
+            )
+    finally:
+        team.stop()
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -73,6 +89,9 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     rows: dict[tuple[str, bool], list[dict]] = {(t, f): [] for t in TEAMS for f in (False, True)}
     with tempfile.TemporaryDirectory() as tmp:
+        check_forks(Path(tmp))
+        for team in TEAMS:  # a first run of each, not counted: the page cache warm for both ways
+            one(team, False, args, Path(tmp) / f"{team}-warm-up")
         for i in range(args.repeats):
             for team in TEAMS:
                 for fork in (False, True) if i % 2 == 0 else (True, False):  # alternate who goes first

@@ -511,15 +511,16 @@ def test_a_silent_store_is_retried_with_warnings_then_said_in_one_line(
         log.close()
 
 
-def test_a_team_closes_the_log_files_it_opens_for_its_children(tmp_path: Path) -> None:
+@pytest.mark.parametrize("fork", [False, True], ids=["interpreters", "forks"])
+def test_a_team_closes_the_log_files_it_opens_for_its_children(tmp_path: Path, fork: bool) -> None:
     """Each child writes to its own copy of its log; the parent's was left to the garbage
-    collector (a ResourceWarning for each child started)."""
+    collector (a ResourceWarning for each child started). Both ways of starting them."""
     import gc
     import warnings
 
     from agents.run import Team
 
-    team = Team(log_dir=tmp_path)
+    team = Team(log_dir=tmp_path, fork=fork)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ResourceWarning)
         for i in range(3):

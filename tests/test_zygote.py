@@ -1,6 +1,6 @@
 """A team's processes forked from its zygote: each the command it would have been as a new
-interpreter (log, environment, session, exit codes, signals), none left behind, and new
-interpreters again when the zygote cannot fork."""
+interpreter (title, log, environment, session, exit codes, signals), none left behind, and new
+interpreters again when the zygote cannot fork or the environment has changed since it started."""
 
 from __future__ import annotations
 
@@ -13,67 +13,119 @@ from pathlib import Path
 import pytest
 
 from agents.run import Team
-from agents.zygote import Forked
+from agents.zygote import LOST, Forked
 from tests.helpers import free_port, start_sleep_run, wait_for
 
 
-def test_a_forked_child_runs_its_command_in_its_own_session_log_and_environment(tmp_path: Path) -> None:
+def _router(team: Team, name: str = "router") -> Forked | subprocess.Popen:
+    return team.start(name, ["router", "--listen", f"tcp/127.0.0.1:{free_port()}"])
+
+
+def test_a_forked_child_is_the_command_it_would_have_been(tmp_path: Path) -> None:
     team = Team(log_dir=tmp_path, env={"ATEAMS_CONNECT_S": "soon"})
     try:
         help_ = team.start("help", ["--help"])
         bad = team.start(
             "bad", ["store", "--db", str(tmp_path / "x.db"), "--connect", "tcp/127.0.0.1:9", "--run", "r"]
         )
-        router = team.start("router", ["router", "--listen", f"tcp/127.0.0.1:{free_port()}"])
-        assert all(isinstance(p, Forked) for p in (help_, bad, router)), "not forked: nothing was tested"
+        router, other = _router(team), _router(team, "other")
+        assert all(isinstance(p, Forked) for p in (help_, bad, router, other)), (
+            "not forked: nothing was tested"
+        )
         assert help_.wait(30) == 0 and "Usage:" in (tmp_path / "help.log").read_text()
         # The team's environment reached the child: the store read the bad value and said so.
         assert bad.wait(30) == 2
         assert "ATEAMS_CONNECT_S='soon'" in (tmp_path / "bad.log").read_text()
-        wait_for(
-            lambda: "listening" in (tmp_path / "router.log").read_text().lower(), 30, "the router to listen"
-        )
+        wait_for(lambda: "listening" in (tmp_path / "router.log").read_text(), 30, "the router to listen")
         assert router.poll() is None
+        cmdline = Path(f"/proc/{router.pid}/cmdline").read_bytes().decode()
+        assert "-m agents.cli.main router --listen tcp/127.0.0.1:" in cmdline  # what ps and pgrep -f see
         assert os.getsid(router.pid) == router.pid  # a session of its own: no Ctrl-C of the terminal's
-        assert {router.pid, help_.pid, bad.pid}.isdisjoint({os.getpid(), team.zygote.process.pid})
         router.send_signal(signal.SIGTERM)
         assert router.wait(30) == 143  # the router's own SIGTERM handling, as a new interpreter's
         with pytest.raises(subprocess.TimeoutExpired):
-            team.start("sleeper", ["router", "--listen", f"tcp/127.0.0.1:{free_port()}"]).wait(0.2)
+            other.wait(0.2)
+        other.kill()
+        assert other.wait(30) == -signal.SIGKILL
+        other.send_signal(signal.SIGTERM)  # an ended child's pid is not signalled again
     finally:
         team.stop()
-    assert team.procs[-1][1].returncode == 143
     assert team.zygote is None
 
 
-def test_a_zygote_left_with_a_thread_refuses_and_the_team_starts_interpreters(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
-) -> None:
-    """OpenBLAS told to use four threads starts a pool when numpy is imported: the zygote does
-    not fork from a process with threads, and the team's children are new interpreters."""
-    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "4")
-    team = Team(log_dir=tmp_path)
-    with caplog.at_level(logging.WARNING, logger="ateams.run"):
+def test_a_forked_child_without_a_log_can_still_write(tmp_path: Path) -> None:
+    """Its stdout is /dev/null open for writing: help printed to it does not fail the command."""
+    team = Team()
+    try:
+        p = team.start("help", ["--help"])
+        assert isinstance(p, Forked)
+        assert p.wait(30) == 0
+    finally:
+        team.stop()
+
+
+def test_a_log_that_cannot_be_opened_fails_the_start_as_a_new_interpreters_did(tmp_path: Path) -> None:
+    for fork in (True, False):
+        team = Team(log_dir=tmp_path / "missing", fork=fork)
         try:
-            p = team.start("help", ["--help"])
-            assert isinstance(p, subprocess.Popen)
-            assert p.wait(30) == 0 and "Usage:" in (tmp_path / "help.log").read_text()
+            with pytest.raises(FileNotFoundError):
+                team.start("help", ["--help"])
         finally:
             team.stop()
-    assert any("threads after its imports" in r.getMessage() for r in caplog.records)
 
 
-def test_a_killed_zygote_takes_its_children_and_the_team_still_stops(tmp_path: Path, caplog) -> None:
+def test_new_interpreters_when_the_zygote_has_a_thread_or_the_environment_changed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A zygote with a thread after its imports (here started by a sitecustomize, as numpy's
+    BLAS pool is by OPENBLAS_NUM_THREADS) does not fork: the children are new interpreters, and
+    the warning says why. Nor does one whose environment is no longer the team's."""
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(
+        "import threading, time\nthreading.Thread(target=time.sleep, args=(600,), daemon=True).start()\n"
+    )
+    with monkeypatch.context() as m:
+        m.setenv("PYTHONPATH", os.pathsep.join([str(site), *filter(None, [os.environ.get("PYTHONPATH")])]))
+        team = Team(log_dir=tmp_path)
+        with caplog.at_level(logging.WARNING, logger="ateams.run"):
+            try:
+                p = team.start("help", ["--help"])
+                assert isinstance(p, subprocess.Popen)
+                assert p.wait(30) == 0 and "Usage:" in (tmp_path / "help.log").read_text()
+            finally:
+                team.stop()
+        assert any("2 threads after its imports" in r.getMessage() for r in caplog.records)
+
     team = Team(log_dir=tmp_path)
     try:
-        router = team.start("router", ["router", "--listen", f"tcp/127.0.0.1:{free_port()}"])
-        assert isinstance(router, Forked)
-        assert team.zygote is not None
+        team.prepare()
+        monkeypatch.setenv("ATEAMS_TEST_SET_LATER", "1")
+        p = team.start("later", ["--help"])
+        assert isinstance(p, subprocess.Popen) and p.wait(30) == 0
+    finally:
+        team.stop()
+    monkeypatch.setenv("ATEAMS_FORK", "0")
+    team = Team(log_dir=tmp_path)
+    try:
+        assert isinstance(team.start("off", ["--help"]), subprocess.Popen)
+    finally:
+        team.stop()
+
+
+def test_a_killed_zygote_takes_its_children_and_the_team_waits_for_their_end(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    team = Team(log_dir=tmp_path)
+    try:
+        router = _router(team)
+        assert isinstance(router, Forked) and team.zygote is not None
+        wait_for(lambda: "listening" in (tmp_path / "router.log").read_text(), 30, "the router to listen")
         team.zygote.process.kill()
         with caplog.at_level(logging.WARNING, logger="ateams.zygote"):
-            assert router.wait(30) == 1  # its own code was never told
-        wait_for(lambda: not _alive(router.pid), 30, "the router to die with its zygote")
-        assert any("exit code is lost" in r.getMessage() for r in caplog.records)
+            assert router.wait(30) == LOST  # its own code was never told
+        assert not _alive(router.pid)  # waited for by its pidfd: gone, not just given up on
+        assert any("its exit code is lost" in r.getMessage() for r in caplog.records)
     finally:
         team.stop()
 
@@ -84,9 +136,8 @@ def test_a_run_killed_9_leaves_no_process_behind(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     run = start_sleep_run(endpoint, "itest-kill9", tmp_path / "out", 10**6, start_new_session=True)
     try:
-        team = wait_for(
-            lambda: _descendants(run.pid) if len(_descendants(run.pid)) >= 13 else None, 60, "the team"
-        )
+        # router, store, 2 workers, their 2 solver processes, 6 agents and the zygote
+        team = wait_for(lambda: d if len(d := _descendants(run.pid)) >= 13 else None, 60, "the team")
         run.kill()
         run.wait(10)
         wait_for(
