@@ -170,6 +170,8 @@ class Team:
 
     def _no_fork(self, exc: ZygoteError) -> None:
         log.warning("the team's processes start as new interpreters: the fork server %s", exc)
+        if self.zygote is not None:
+            self.zygote.close()  # ended already, or refused: reaped here
         self.fork, self.zygote = False, None
 
     def stop(self, grace_s: float = 5.0) -> None:
@@ -226,11 +228,11 @@ def run_team(
     try:
         team.prepare()
         router = team.start("router", ["router", "--listen", endpoint])
-        # The rest start beside the router, not once it listens: each process spends about half
-        # a second of CPU importing before it connects (retrying until the router answers), and
-        # the router's start-up overlaps theirs. Workers first: they are the scarce resource,
-        # and the first batch should find them ready rather than still importing OR-Tools
-        # behind the agents.
+        # The rest start beside the router, not once it listens: a process started as a new
+        # interpreter spends about half a second of CPU importing before it connects (retrying
+        # until the router answers), and the router's start-up overlaps theirs (forked, each
+        # connects at once). Workers first: they are the scarce resource, and the first batch
+        # should find them ready rather than still starting their solvers behind the agents.
         store = team.start("store", ["store", "--db", str(db), *bus])
         for i in range(workers):
             team.start(f"worker{i}", ["worker", "--evaluator", evaluator, *bus])
