@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import TextIO
 
 from agents.cli.errors import TERMINATED, USAGE_ERROR
+from agents.lifetime import ateams_command
 from agents.run import AGENT_KINDS, start_child
 from agents.teamfile import TeamFile
 
@@ -106,7 +107,7 @@ class Launcher:
 
     def command(self, s: Supervised) -> list[str]:
         """The command line of a supervised process (an ateams subcommand of this Python)."""
-        return [sys.executable, "-m", "agents.cli.main", *s.args]
+        return ateams_command(s.args)
 
     def _start(self, s: Supervised) -> None:
         s.proc = start_child(self.command(s), self.log_dir / f"{s.name}.log" if self.log_dir else None)

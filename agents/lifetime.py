@@ -15,3 +15,9 @@ def die_with_parent(sig: int = signal.SIGTERM) -> None:
         import ctypes
 
         ctypes.CDLL(None, use_errno=True).prctl(1, sig)  # PR_SET_PDEATHSIG
+
+
+def ateams_command(args: list[str]) -> list[str]:
+    """The command line of an ``ateams`` process this package starts (this Python's), as a new
+    interpreter runs it and as a forked one shows it in ``ps``."""
+    return [sys.executable, "-m", "agents.cli.main", *args]

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agents.lifetime import die_with_parent
+from agents.lifetime import ateams_command, die_with_parent
 from agents.zygote import Forked, Zygote, ZygoteError
 from population_store.bus import (
     CONNECT_ENV,
@@ -164,7 +164,7 @@ class Team:
                     raise TeamError(f"the fork server of the team's processes {exc}") from None
                 self._no_fork(exc)
         if p is None:
-            p = start_child([sys.executable, "-m", "agents.cli.main", *args], log, self.env)
+            p = start_child(ateams_command(args), log, self.env)
         self.procs.append((name, p))
         return p
 

@@ -43,7 +43,7 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
-from agents.lifetime import die_with_parent
+from agents.lifetime import ateams_command, die_with_parent
 
 log = logging.getLogger("ateams.zygote")
 
@@ -179,7 +179,7 @@ def _child(zygote: int, fds: tuple[int, ...], argv: list[str], log_path: str | N
         from setproctitle import setproctitle
 
         # Before the environment is touched: setproctitle reads the process's first memory of it.
-        setproctitle(shlex.join([sys.executable, "-m", "agents.cli.main", *argv]))
+        setproctitle(shlex.join(ateams_command(argv)))
         _set_comm(Path(sys.executable).name)
         signal.set_wakeup_fd(-1)
         for fd in fds:
@@ -301,7 +301,7 @@ class Zygote:
         pid = reply[1]
         self.codes.pop(pid, None)  # a pid this team had before, reused: not its old code
         self.children.add(pid)
-        return Forked(self, pid, [sys.executable, "-m", "agents.cli.main", *argv], _pidfd(pid))
+        return Forked(self, pid, ateams_command(argv), _pidfd(pid))
 
     def _next(self, timeout_s: float, what: str) -> tuple[Any, ...]:
         """The next message that is not an exit (those are recorded), within ``timeout_s``."""

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import resource
-import sqlite3
 import statistics
 import tempfile
 from pathlib import Path
@@ -23,17 +22,18 @@ from pathlib import Path
 from agents.run import Team, run_config, run_team
 from agents.zygote import Forked
 from bench.machine import add_out_argument, report_header, write_report
+from population_store.sqlite_store import SqliteStore
 
 TEAMS = {"ateams": None, "baseline": ("baseline",)}  # None: the A-Team's own kinds
 
 
 def created_times(db: Path) -> list[float]:
     """Every evaluation's time since the run's creation, in order."""
-    con = sqlite3.connect(db)
+    store = SqliteStore.create_or_open(db, None)
     try:
-        return sorted(t for (t,) in con.execute("SELECT json_extract(member, '$.created_s') FROM archive"))
+        return sorted(m.created_s for m in store.archive.values())
     finally:
-        con.close()
+        store.close()
 
 
 def one(team: str, fork: bool, args: argparse.Namespace, out: Path) -> dict:
