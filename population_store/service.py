@@ -110,7 +110,7 @@ class StoreService:
         replies = self.session.liveliness().get(f"{self.keys.root}/alive/worker/*", timeout=2.0)
         online = {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok is not None}
         with self.lock:
-            holders = {j.worker for j in self.store.jobs.values() if j.status == "leased"} - online
+            holders = {j.worker for j in self.store.queue.leased_jobs()} - online
             for worker in holders:
                 n = self.store.release_worker(worker)
                 log.warning("worker %s is not online: %d job(s) back in the queue", worker, n)
@@ -251,7 +251,6 @@ class StoreService:
                 window.popleft()
             t0, n0 = window[0]
             rate = (self.store.evaluated - n0) / (now - t0) if now > t0 else 0.0
-            members = self.store.members()
             stats = Stats(
                 run=self.run,
                 elapsed_s=self.store.elapsed(),
@@ -259,8 +258,10 @@ class StoreService:
                 queued=queued,
                 in_flight=leased,
                 evals_per_s=rate,
-                population=len(members),
-                feasible=sum(m.feasible for m in members),
+                # Counted as it changes, not sorted here: a tick holds the lock every 0.25 s, and
+                # sorting a population of 4,000 held the requests behind it 12 ms each time.
+                population=len(self.store.population),
+                feasible=self.store.feasible_members,
                 best=self.store.best(),
                 stopped=self.store.stopped,
                 stop_reason=self.store.stop_reason,

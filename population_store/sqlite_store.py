@@ -184,6 +184,7 @@ class SqliteStore(MemoryStore):
                 set(json.loads(row[8])),
             )
             self.jobs[job.job_id] = job
+            self.queue.add(job)
             if job.status != "done":
                 self.job_of_key[job.key] = job.job_id
         for key, member, evaluation in self.db.execute("SELECT key, member, evaluation FROM archive"):
@@ -193,6 +194,7 @@ class SqliteStore(MemoryStore):
             self.archive[key], self.evaluations[key] = m, ev
             record_depot_best(self.archive[key], self.depot_best)
         self.population = {k for (k,) in self.db.execute("SELECT key FROM population")}
+        self.feasible_members = sum(self.archive[k].feasible for k in self.population)
         for agent, kind, asked, imp in self.db.execute("SELECT agent, kind, asked, improvements FROM agents"):
             self.agents[agent] = AgentStats(kind, asked, imp)
         self.history = [json.loads(e) for (e,) in self.db.execute("SELECT entry FROM history ORDER BY i")]

@@ -34,6 +34,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from population_store.job_queue import JobQueue
 from population_store.protocol import Job, Member, RunConfig, SubmitItem
 from population_store.ranking import (
     IMPROVEMENT_MIN,
@@ -102,10 +103,12 @@ class MemoryStore:
         self.clock = self.started_at  # the latest time a command was given: what the run has used
         self.saved_clock = self.clock  # when check_stop last saved it
         self.jobs: dict[int, JobState] = {}
+        self.queue = JobQueue()  # the queued and leased ones among them; their status changes there
         self.job_of_key: dict[str, int] = {}
         self.archive: dict[str, Member] = {}
         self.evaluations: dict[str, dict] = {}
         self.population: set[str] = set()
+        self.feasible_members = 0  # of the population, kept as it changes: the stats' count every tick
         self.agents: dict[str, AgentStats] = {}
         self.history: list[dict] = []
         self.best_key: str | None = None
@@ -164,9 +167,7 @@ class MemoryStore:
         return sort_members([self.archive[k] for k in self.population])
 
     def counts(self) -> tuple[int, int]:
-        queued = sum(1 for j in self.jobs.values() if j.status == "queued")
-        leased = sum(1 for j in self.jobs.values() if j.status == "leased")
-        return queued, leased
+        return len(self.queue.queued), len(self.queue.leased)
 
     def elapsed(self, now: float | None = None) -> float:
         return (time.time() if now is None else now) - self.started_at
@@ -188,13 +189,14 @@ class MemoryStore:
                 continue
             job_id = self.job_of_key.get(key)
             if job_id is None:
-                job = JobState(self.next_job_id, key, list(params), agent)
+                job = JobState(self.next_job_id, key, list(params), agent, priority=priority)
                 self.next_job_id += 1
                 self.jobs[job.job_id] = job
                 self.job_of_key[key] = job.job_id
+                self.queue.add(job)
             else:
                 job = self.jobs[job_id]
-            job.priority = max(job.priority, priority)
+            self.queue.raise_priority(job, priority)
             job.waiters.add(agent)
             self._save_job(job)
             out.append(SubmitItem(key=key))
@@ -209,18 +211,17 @@ class MemoryStore:
         if self.stopped:
             return None
         self.expire_leases(now)
-        queued = [j for j in self.jobs.values() if j.status == "queued"]  # in submission order
-        if not queued:
+        if not self.queue.queued:
             return None
-        if self.config.max_evals is not None:
-            in_flight = sum(1 for j in self.jobs.values() if j.status == "leased")
-            if self.evaluated + in_flight >= self.config.max_evals:
-                return None  # the budget is out once these are in: a run ends at max_evals, not past it
-        # max() keeps the first of equals: the oldest among the jobs of equal rank
-        job = max(queued, key=lambda j: (j.priority, -self.served.get(j.agent, -1)))
+        budget = self.config.max_evals
+        if budget is not None and self.evaluated + len(self.queue.leased) >= budget:
+            return None  # the budget is out once these are in: a run ends at max_evals, not past it
+        job = self.queue.next(self.served)
+        assert job is not None  # a queued job is in its agent's heap
         self.served[job.agent] = self.leases
         self.leases += 1
-        job.status, job.worker = "leased", worker
+        self.queue.lease(job)
+        job.worker = worker
         job.lease_until = now + self.lease_s
         job.attempt += 1
         self._save_job(job)
@@ -261,7 +262,7 @@ class MemoryStore:
 
     def _each_leased(self, where: Callable[[JobState], bool], do: Callable[[JobState], None]) -> int:
         """``do`` to every leased job ``where`` holds for, committed once: how many."""
-        jobs = [j for j in self.jobs.values() if j.status == "leased" and where(j)]
+        jobs = [j for j in self.queue.leased_jobs() if where(j)]
         for job in jobs:
             do(job)
         if jobs:
@@ -269,7 +270,8 @@ class MemoryStore:
         return len(jobs)
 
     def _requeue(self, job: JobState) -> None:
-        job.status, job.worker, job.lease_until = "queued", None, 0.0
+        self.queue.requeue(job)
+        job.worker, job.lease_until = None, 0.0
         self._save_job(job)
 
     def complete(self, job_id: int, key: str, evaluation: dict, now: float) -> Completion:
@@ -288,10 +290,12 @@ class MemoryStore:
         if job.status == "done" or key in self.archive:
             return Completion(accepted=True, duplicate=True)
         member = member_from_evaluation(evaluation, job.agent, self.elapsed(now), self.evaluated + 1)
-        job.status, job.worker = "done", None
+        self.queue.done(job)
+        job.worker = None
         self.archive[key] = member
         self.evaluations[key] = evaluation
         self.population.add(key)
+        self.feasible_members += member.feasible
         self.job_of_key.pop(key, None)
         self.counted += self._counts(member)
         if record_depot_best(member, self.depot_best):
@@ -340,6 +344,7 @@ class MemoryStore:
         if not gone:
             return []
         self.population.difference_update(gone)
+        self.feasible_members -= sum(self.archive[k].feasible for k in gone)
         self.seq += 1
         self._save_population([], gone)
         self._save_meta()

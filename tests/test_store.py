@@ -388,10 +388,12 @@ def test_sqlite_resumes_the_run(tmp_path: Path) -> None:
     s.submit("nm-1", "nm", [("c", [1.0] * 7), ("d", [2.0] * 7)])
     leased = s.lease("w9", now=3.0)
     s.remove(["a"])
-    before = (s.members(), dict(s.archive), s.history, s.seq, s.next_job_id, s.best_key)
+    before = (s.members(), dict(s.archive), s.history, s.seq, s.next_job_id, s.best_key, s.counts())
+    assert s.feasible_members == 1  # "a" removed
     s.close()  # as if killed: every command already committed
     r = SqliteStore.create_or_open(db, None)
-    assert (r.members(), dict(r.archive), r.history, r.seq, r.next_job_id, r.best_key) == before
+    assert (r.members(), dict(r.archive), r.history, r.seq, r.next_job_id, r.best_key, r.counts()) == before
+    assert r.feasible_members == 1
     assert r.jobs[leased.job_id].status == "leased" and r.jobs[leased.job_id].worker == "w9"
     assert r.release_worker("w9") == 1
     assert r.lease("w1", now=4.0).key == leased.key
@@ -485,3 +487,49 @@ def test_members_recorded_without_a_tie_break_get_it_on_resume(tmp_path: Path) -
     con.close()
     s = SqliteStore.create_or_open(db, _config())
     assert s.archive["old"].tie_min == 3.0
+
+
+def _rule_pick(s: MemoryStore) -> str | None:
+    """The leasing rule as the store once computed it, by scanning every job: the highest
+    priority, then the agent served least recently, then the oldest job."""
+    queued = [j for j in sorted(s.jobs.values(), key=lambda j: j.job_id) if j.status == "queued"]
+    if not queued:
+        return None
+    return max(queued, key=lambda j: (j.priority, -s.served.get(j.agent, -1))).key
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_indexed_queue_leases_as_the_rule_says_through_every_kind_of_change(make, seed: int) -> None:
+    """Submissions, raised priorities, leases, expiries, released workers, results (late ones
+    too) and removals in a random order: each lease is the job the rule picks from all the
+    jobs, the queued and leased counts are the jobs' statuses, and the feasible count is the
+    population's."""
+    import random
+
+    rng = random.Random(seed)
+    s, now, leased = make(), 0.0, []
+    for _ in range(400):
+        op = rng.random()
+        if op < 0.35:
+            agent = rng.choice(["ga", "nm", "sweep", "compass"])
+            keys = [f"k{rng.randrange(120)}" for _ in range(rng.randrange(1, 4))]
+            s.submit(agent, agent, [(k, [float(k[1:])]) for k in keys], priority=rng.choice([0, 0, 1, 2]))
+        elif op < 0.7:
+            want = _rule_pick(s)
+            job = s.lease(rng.choice(["w1", "w2"]), now)
+            assert (job.key if job else None) == want
+            if job is not None:
+                leased.append(job)
+        elif op < 0.85 and leased:
+            job = leased.pop(rng.randrange(len(leased)))  # done, or late after its lease ran out
+            s.complete(job.job_id, job.key, _ev(job.key, rng.random(), feasible=rng.random() < 0.5), now)
+        elif op < 0.88:
+            s.remove(rng.sample(sorted(s.archive), min(3, len(s.archive))))
+        elif op < 0.94:
+            now += rng.choice([1.0, s.lease_s + 1])  # a lease or two may run out
+            s.expire_leases(now)
+        else:
+            s.release_worker(rng.choice(["w1", "w2"]))
+        statuses = [j.status for j in s.jobs.values()]
+        assert s.counts() == (statuses.count("queued"), statuses.count("leased"))
+        assert s.feasible_members == sum(s.archive[k].feasible for k in s.population)
