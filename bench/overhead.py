@@ -2,12 +2,15 @@
 
 1. Bus plus store cost per evaluation: one worker with a trivial evaluator (``sleep:0``)
    drains a full queue; the median interval between completions is the cost of a
-   lease, a result and their commits.
+   lease, a result and their commits. Then the same over the last 1000 of 10,000 jobs: a
+   long run's store costs no more per evaluation.
 2. Store submissions per second: one client submits one new candidate per request,
    back to back (and two clients at once).
 3. Real evaluator in its deterministic mode: the throughput of 2 workers against 1,
-   on the same random plans; and beside it, the same plans in a plain process pool (no
-   bus, no store, no router): what two processes of the solver get on this machine at all.
+   on the same random plans, in alternating pairs (the median ratio); and beside it, the
+   same plans in a plain process pool (no bus, no store, no router): what two processes of
+   the solver get on this machine at all. The per-evaluation cost is the median of as many
+   runs: this machine's speed varies from minute to minute.
 
     python -m bench.overhead            # writes bench/results/overhead.md
 """
@@ -21,6 +24,7 @@ import statistics
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -99,23 +103,27 @@ class Harness:
         self.team.stop()
 
 
-def per_evaluation_cost(root: Path, n: int) -> dict:
-    h = Harness("trivial", root)
+def per_evaluation_cost(root: Path, n: int, name: str = "trivial") -> dict:
+    h = Harness(name, root)
     try:
         plans = random_plans(load_scenario("scenario1"), n, seed=11)
+        keys: set[str] = set()  # distinct plans: two random ones may round to one
         for i in range(0, n, 100):
-            h.submit(plans[i : i + 100])
+            keys.update(item.key for item in h.submit(plans[i : i + 100]).items)
         h.team.start("worker", ["worker", "--evaluator", "sleep:0", *h.bus])
-        h.wait_evaluations(n, 300)
+        n = len(keys)
+        h.wait_evaluations(n, 600)
         t = h.completion_times()
     finally:
         h.close()
     gaps = [b - a for a, b in itertools.pairwise(t)][10:]  # skip the worker's first jobs
+    last = gaps[-1000:]  # of a long run: the cost once the run has many jobs behind it
     return {
         "n": n,
         "median_ms": 1000 * statistics.median(gaps),
         "mean_ms": 1000 * statistics.mean(gaps),
         "p90_ms": 1000 * sorted(gaps)[int(0.9 * len(gaps))],
+        "last_median_ms": 1000 * statistics.median(last),
     }
 
 
@@ -155,22 +163,41 @@ def _middle_rate(times: list[float]) -> float:
     return (b - a) / (times[b] - times[a])
 
 
-def worker_scaling(root: Path, n: int) -> dict:
+def _pairs(rate: Callable[[int], float], pairs: int) -> dict:
+    """``rate(1)`` then ``rate(2)``, ``pairs`` times over: the median of each and of their
+    ratios, and every ratio. Why pairs: this machine's speed varies from minute to minute (one
+    worker's rate 10.5-16 a second in three runs within ten minutes), and a single pair's ratio
+    with it (1.56-2.28)."""
+    one, two = [], []
+    for _ in range(pairs):
+        one.append(rate(1))
+        two.append(rate(2))
+    ratios = [b / a for a, b in zip(one, two, strict=True)]
+    return {
+        "one": statistics.median(one),
+        "two": statistics.median(two),
+        "ratio": statistics.median(ratios),
+        "ratios": ratios,
+    }
+
+
+def worker_scaling(root: Path, n: int, pairs: int = 3) -> dict:
     """Throughput over the middle 80% of completions, so start-up and the tail do not count."""
-    out = {}
     plans = random_plans(load_scenario("scenario1"), n, seed=13)
-    for workers in (1, 2):
-        h = Harness(f"real{workers}", root)
+    runs = itertools.count()
+
+    def rate(workers: int) -> float:
+        h = Harness(f"real{next(runs)}", root)
         try:
-            h.submit(plans)
+            n_jobs = len({item.key for item in h.submit(plans).items})
             for i in range(workers):
                 h.team.start(f"worker{i}", ["worker", *h.bus])
-            h.wait_evaluations(n, 900)
-            t = h.completion_times()
+            h.wait_evaluations(n_jobs, 900)
+            return _middle_rate(h.completion_times())
         finally:
             h.close()
-        out[workers] = _middle_rate(t)
-    return {"n": n, "one": out[1], "two": out[2], "ratio": out[2] / out[1]}
+
+    return {"n": n, **_pairs(rate, pairs)}
 
 
 def _timed_evaluation(params: list[float]) -> float:
@@ -180,36 +207,47 @@ def _timed_evaluation(params: list[float]) -> float:
     return time.monotonic()
 
 
-def pool_scaling(n: int) -> dict:
+def pool_scaling(n: int, pairs: int = 3) -> dict:
     """The worker scaling's plans in a process pool of 1 and of 2, the middle 80% of
     completions: the machine's own ceiling for the ratio of 2 workers to 1."""
     plans = random_plans(load_scenario("scenario1"), n, seed=13)
-    out = {}
-    for procs in (1, 2):
+
+    def rate(procs: int) -> float:
         with ProcessPoolExecutor(procs) as pool:
             list(pool.map(_timed_evaluation, plans[:procs]))  # the processes started and warm
-            out[procs] = _middle_rate(sorted(pool.map(_timed_evaluation, plans)))
-    return {"n": n, "one": out[1], "two": out[2], "ratio": out[2] / out[1]}
+            return _middle_rate(sorted(pool.map(_timed_evaluation, plans)))
+
+    return {"n": n, **_pairs(rate, pairs)}
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--trivial", type=int, default=1000, help="jobs for the per-evaluation cost")
+    ap.add_argument(
+        "--trivial-long", type=int, default=10_000, help="jobs for the same cost deep into a long run"
+    )
     ap.add_argument("--submit-s", type=float, default=5.0)
     ap.add_argument("--real", type=int, default=200, help="plans for the worker scaling")
+    ap.add_argument(
+        "--pairs", type=int, default=3, help="runs of the per-evaluation cost, and of 1 and of 2 workers"
+    )
     add_out_argument(ap, "overhead.md")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        cost = per_evaluation_cost(root, args.trivial)
+        costs = [per_evaluation_cost(root, args.trivial, name=f"trivial{i}") for i in range(args.pairs)]
+        cost = sorted(costs, key=lambda c: c["median_ms"])[len(costs) // 2]  # the median run
         print(f"per evaluation: median {cost['median_ms']:.2f} ms", flush=True)
+        long = per_evaluation_cost(root, args.trivial_long, name="trivial-long")
+        print(f"per evaluation, last 1000 of {long['n']}: median {long['last_median_ms']:.2f} ms", flush=True)
         subs = [submissions_per_second(root, args.submit_s, c) for c in (1, 2)]
         for s in subs:
             print(f"submissions: {s['per_s']:.0f}/s with {s['clients']} client(s)", flush=True)
-        scale = worker_scaling(root, args.real)
+        scale = worker_scaling(root, args.real, args.pairs)
         print(f"real evaluator: 1 worker {scale['one']:.2f}/s, 2 workers {scale['two']:.2f}/s", flush=True)
-        pool = pool_scaling(args.real)
+        pool = pool_scaling(args.real, args.pairs)
         print(f"process pool: 1 process {pool['one']:.2f}/s, 2 processes {pool['two']:.2f}/s", flush=True)
+    each_cost = ", ".join(f"{c['median_ms']:.2f}" for c in costs)
     lines = [
         *report_header("Bus and store overhead", "bench.overhead", argv),
         "- every process real, on loopback: a Python zenoh router, the SQLite store (WAL, a commit "
@@ -218,21 +256,28 @@ def main(argv: list[str] | None = None) -> int:
         "| measure | figure | bar |",
         "|---|---|---|",
         f"| bus + store cost per evaluation (trivial evaluator, {cost['n']} jobs, 1 worker): median "
-        f"interval between completions | {cost['median_ms']:.2f} ms (mean {cost['mean_ms']:.2f}, "
-        f"p90 {cost['p90_ms']:.2f}) | <= 2 ms |",
+        f"interval between completions, the median of {len(costs)} runs "
+        f"({each_cost}) | {cost['median_ms']:.2f} ms (mean "
+        f"{cost['mean_ms']:.2f}, p90 {cost['p90_ms']:.2f}) | <= 2 ms |",
+        f"| the same, over the last 1000 completions of {long['n']} jobs (a long run's store: the "
+        f"cost should not grow with the jobs behind it) | {long['last_median_ms']:.2f} ms, "
+        f"{long['last_median_ms'] / cost['median_ms']:.2f}x the line above | - |",
     ]
     for s in subs:
         lines.append(
             f"| store submissions per second, {s['clients']} client(s), one new candidate per request "
             f"| {s['per_s']:.0f}/s (median round trip {s['median_ms']:.2f} ms) | >= 500/s |"
         )
+    each = ", ".join(f"{r:.2f}" for r in scale["ratios"])
     lines.append(
-        f"| real evaluator (deterministic mode), {scale['n']} scenario-1 plans: 2 workers against 1 "
+        f"| real evaluator (deterministic mode), {scale['n']} scenario-1 plans: 2 workers against 1, "
+        f"the median of {args.pairs} pairs run in turn ({each}) "
         f"| {scale['ratio']:.2f}x ({scale['two']:.2f}/s against {scale['one']:.2f}/s) | >= 1.8x |"
     )
+    each = ", ".join(f"{r:.2f}" for r in pool["ratios"])
     lines.append(
         f"| the same {pool['n']} plans in a plain process pool (no bus, store or router): 2 processes "
-        f"against 1, this machine's ceiling for the line above "
+        f"against 1, this machine's ceiling for the line above ({each}) "
         f"| {pool['ratio']:.2f}x ({pool['two']:.2f}/s against {pool['one']:.2f}/s) | - |"
     )
     write_report(args.out, lines)
