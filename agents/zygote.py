@@ -169,7 +169,9 @@ def _reap(conn: Connection) -> None:
         conn.send(("exit", pid, os.waitstatus_to_exitcode(status)))
 
 
-def _child(zygote: int, fds: tuple[int, ...], argv: list[str], log_path: str | None, env: dict, cwd: str):
+def _child(
+    zygote: int, fds: tuple[int, ...], argv: list[str], log_path: str | None, env: dict, cwd: str | None
+):
     """In the fork: become what ``python -m agents.cli.main ARGV`` started by ``start_child``
     was (its title, session, log on stdout and stderr, environment and folder, Python's own
     signal handlers and garbage collection), run the command, and exit with its code. A setup
@@ -198,7 +200,8 @@ def _child(zygote: int, fds: tuple[int, ...], argv: list[str], log_path: str | N
             os.close(fd)
         os.environ.clear()
         os.environ.update(env)
-        os.chdir(cwd)
+        if cwd is not None:
+            os.chdir(cwd)
         sys.argv = ["ateams", *argv]
         gc.enable()
         # ``random`` draws afresh after a fork by itself; numpy's legacy global generator and
@@ -290,8 +293,12 @@ class Zygote:
                 raise ZygoteError(f"refused to fork: it {reply[1]}")
             self.ready = True
         try:
+            cwd: str | None = os.getcwd()
+        except FileNotFoundError:  # our folder was deleted: the child keeps the zygote's, as an
+            cwd = None  # exec'd child would inherit ours (an OSError below means the zygote is lost)
+        try:
             with _signals_held():
-                self.conn.send(("start", argv, str(log_path) if log_path else None, env, os.getcwd()))
+                self.conn.send(("start", argv, str(log_path) if log_path else None, env, cwd))
         except OSError as exc:
             self._lost()
             raise ZygoteError(f"ended: {exc}") from None

@@ -173,3 +173,21 @@ def _descendants(pid: int) -> set[int]:
         frontier = {c for c, p in parents.items() if p in frontier} - found
         found |= frontier
     return found
+
+
+def test_a_team_whose_folder_was_deleted_still_starts_its_children(tmp_path: Path) -> None:
+    """``os.getcwd()`` fails in a deleted folder; that is not the zygote lost (which ended the
+    run): the child starts where the zygote is, as an exec'd child inherits the deleted one."""
+    here, gone = os.getcwd(), tmp_path / "gone"
+    gone.mkdir()
+    team = Team(log_dir=tmp_path)
+    try:
+        os.chdir(gone)
+        assert isinstance(team.start("first", ["--help"]), Forked)  # the zygote starts here
+        gone.rmdir()
+        p = team.start("help", ["--help"])
+        assert isinstance(p, Forked) and p.wait(30) == 0
+        assert "Usage:" in (tmp_path / "help.log").read_text()
+    finally:
+        os.chdir(here)
+        team.stop()
