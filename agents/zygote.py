@@ -294,8 +294,8 @@ class Zygote:
             self.ready = True
         try:
             cwd: str | None = os.getcwd()
-        except FileNotFoundError:  # our folder was deleted: the child keeps the zygote's, as an
-            cwd = None  # exec'd child would inherit ours (an OSError below means the zygote is lost)
+        except OSError:  # our folder deleted (or unreadable): not the zygote lost, which an OSError
+            cwd = None  # below is; the child keeps the zygote's folder, where the team started
         try:
             with _signals_held():
                 self.conn.send(("start", argv, str(log_path) if log_path else None, env, cwd))

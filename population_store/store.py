@@ -340,7 +340,7 @@ class MemoryStore:
         if agent is not None and agent not in self.agents:
             self.agents[agent] = AgentStats(kind)
             self._save_agent(agent)
-        gone = [k for k in keys if k in self.population]
+        gone = list(dict.fromkeys(k for k in keys if k in self.population))  # a key named twice, once
         if not gone:
             return []
         self.population.difference_update(gone)

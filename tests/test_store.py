@@ -454,6 +454,16 @@ def test_sqlite_never_overwrites_a_recorded_run(tmp_path: Path) -> None:
         SqliteStore(db, _config())
 
 
+def test_a_job_asked_for_urgently_while_leased_goes_back_urgent(make) -> None:
+    s = make()
+    s.submit("g", "ga", [("a", [1.0])])
+    assert s.lease("w1", now=0.0).key == "a"
+    s.submit("n", "nm", [("a", [1.0])], priority=2)  # its worker still solving it
+    s.submit("n", "nm", [("c", [3.0])], priority=1)
+    assert s.release_worker("w1") == 1
+    assert s.lease("w2", now=1.0).key == "a"
+
+
 def test_agents_take_turns_for_the_workers(make) -> None:
     """A big batch does not hold the workers while another agent waits: one job each in turn."""
     s = make()
@@ -510,7 +520,10 @@ def test_the_indexed_queue_leases_as_the_rule_says_through_every_kind_of_change(
     s, now, leased = make(), 0.0, []
     for _ in range(400):
         op = rng.random()
-        if op < 0.35:
+        if op < 0.05 and leased:  # asked again, urgently, while a worker holds it
+            job = rng.choice(leased)
+            s.submit("nm", "nm", [(job.key, job.params)], priority=3)
+        elif op < 0.35:
             agent = rng.choice(["ga", "nm", "sweep", "compass"])
             keys = [f"k{rng.randrange(120)}" for _ in range(rng.randrange(1, 4))]
             s.submit(agent, agent, [(k, [float(k[1:])]) for k in keys], priority=rng.choice([0, 0, 1, 2]))
@@ -524,7 +537,8 @@ def test_the_indexed_queue_leases_as_the_rule_says_through_every_kind_of_change(
             job = leased.pop(rng.randrange(len(leased)))  # done, or late after its lease ran out
             s.complete(job.job_id, job.key, _ev(job.key, rng.random(), feasible=rng.random() < 0.5), now)
         elif op < 0.88:
-            s.remove(rng.sample(sorted(s.archive), min(3, len(s.archive))))
+            some = rng.sample(sorted(s.archive), min(3, len(s.archive)))
+            s.remove(some + some[:1])  # a key named twice counts once
         elif op < 0.94:
             now += rng.choice([1.0, s.lease_s + 1])  # a lease or two may run out
             s.expire_leases(now)
