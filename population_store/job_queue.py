@@ -2,10 +2,11 @@
 
 The store's rule (``population_store.store``): highest priority first, then the agent served
 least recently, then the oldest job. It was a scan of every job, done ones too, at each lease
-and at each lease check, so a lease cost grew with the run: 0.48 ms with 2,000 jobs behind it,
-a fifth of the bus and store's whole cost per evaluation (``bench/overhead.py``). Here the
-queued jobs are a heap per submitting agent and the leased ones a set: a lease looks at one
-job per agent with work queued.
+and at each lease check, so a lease cost grew with the run: 0.48 ms with 2,000 jobs behind it
+(0.03 ms now). Here the queued jobs are a heap per submitting agent and the leased ones a set:
+a lease looks at one job per agent with work queued. With it (and the stats tick's count),
+the bus and store's cost per evaluation at 10,000 jobs was 1.38 ms against 3.25 ms before
+(``bench/overhead.py``, side by side the same hour).
 """
 
 from __future__ import annotations
