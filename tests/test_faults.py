@@ -92,6 +92,9 @@ def test_a_renewal_is_asked_without_waiting_and_a_silent_store_holds_nothing_up(
 
     first = lease_until()
     renew = Renewer(cluster.session, cluster.keys, cluster.run, "w1", timeout_s=2.0)
+    heard: list[int] = []  # the jobs whose answers came, in order (the renewer's own record is its log)
+    hear = renew.heard
+    renew.heard = lambda job_id, reply: (heard.append(job_id), hear(job_id, reply))  # type: ignore[method-assign]
     assert renew(job.job_id)
     wait_for(lambda: lease_until() > first, 10, "the store to renew the lease")
     other = job.job_id + 1  # a job nobody holds: refused, the answer coming after the call
@@ -99,9 +102,12 @@ def test_a_renewal_is_asked_without_waiting_and_a_silent_store_holds_nothing_up(
     wait_for(lambda: not renew(other), 10, "the store to refuse a job the worker does not hold")
     renew.forget(other)  # leased here (again) since: asked once more
     assert renew(other)
-    second = lease_until()
+    second, answers = lease_until(), heard.count(job.job_id)
     assert renew(job.job_id)
     wait_for(lambda: lease_until() > second, 10, "the store to renew the lease again")
+    # and its answer come: the store commits before it answers, and stopped in between, that
+    # renewal's silence was logged too (CI, once)
+    wait_for(lambda: heard.count(job.job_id) > answers, 10, "the store's answer to the renewal")
     cluster.kill("store", signal.SIGSTOP)
     try:
         caplog.clear()
