@@ -98,13 +98,28 @@ class Renewer:
         msg = RenewRequest(run=self.run, worker=self.worker, job_id=job_id)
         replies: list[zenoh.Reply] = []
 
+        def reply(r: zenoh.Reply) -> None:
+            """An answer is heard at once; an error (a refusal, zenoh's ``Timeout``) only at the
+            query's end, and only if no answer came. Why: zenoh ends a query when the answer's
+            final comes, sent when the store's handler lets go of the query; a store stopped in
+            between leaves the query open, and at its timeout zenoh adds a ``Timeout`` error to
+            the answer, before or after it: heard, it said a renewal that was made failed (a CI
+            run's fault test, twice)."""
+            replies.append(r)
+            if r.ok is not None and sum(x.ok is not None for x in replies) == 1:
+                self.heard(job_id, r)
+
         def done() -> None:  # the query is over (answered, timed out, or nobody to answer)
-            if not replies:
+            if any(r.ok is not None for r in replies):
+                return
+            if replies:
+                self.heard(job_id, replies[0])
+            else:
                 log.warning("could not renew the lease of job %d: no answer", job_id)
 
         self.session.get(
             self.key,
-            handler=zenoh.handlers.Callback(lambda r: (replies.append(r), self.heard(job_id, r)), done),
+            handler=zenoh.handlers.Callback(reply, done),
             payload=encode(msg),
             timeout=self.timeout_s,
         )

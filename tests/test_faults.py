@@ -8,10 +8,12 @@ import logging
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from agents.run import AGENT_KINDS
 from population_store.bus import request_retry
@@ -92,9 +94,6 @@ def test_a_renewal_is_asked_without_waiting_and_a_silent_store_holds_nothing_up(
 
     first = lease_until()
     renew = Renewer(cluster.session, cluster.keys, cluster.run, "w1", timeout_s=2.0)
-    heard: list[int] = []  # the jobs whose answers came, in order (the renewer's own record is its log)
-    hear = renew.heard
-    renew.heard = lambda job_id, reply: (heard.append(job_id), hear(job_id, reply))  # type: ignore[method-assign]
     assert renew(job.job_id)
     wait_for(lambda: lease_until() > first, 10, "the store to renew the lease")
     other = job.job_id + 1  # a job nobody holds: refused, the answer coming after the call
@@ -102,12 +101,9 @@ def test_a_renewal_is_asked_without_waiting_and_a_silent_store_holds_nothing_up(
     wait_for(lambda: not renew(other), 10, "the store to refuse a job the worker does not hold")
     renew.forget(other)  # leased here (again) since: asked once more
     assert renew(other)
-    second, answers = lease_until(), heard.count(job.job_id)
+    second = lease_until()
     assert renew(job.job_id)
     wait_for(lambda: lease_until() > second, 10, "the store to renew the lease again")
-    # and its answer come: the store commits before it answers, and stopped in between, that
-    # renewal's silence was logged too (CI, once)
-    wait_for(lambda: heard.count(job.job_id) > answers, 10, "the store's answer to the renewal")
     cluster.kill("store", signal.SIGSTOP)
     try:
         caplog.clear()
@@ -126,6 +122,54 @@ def test_a_renewal_is_asked_without_waiting_and_a_silent_store_holds_nothing_up(
         cluster.kill("store", signal.SIGCONT)
     assert took < 1.0, f"the renewal waited {took:.2f} s for a silent store (its timeout 2 s)"
     assert len(warned()) == 1 and "could not renew" in warned()[0]
+
+
+def test_a_renewal_answered_is_not_logged_as_failed_when_the_querys_end_comes_late(
+    cluster: Cluster, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A queryable that answers and then holds on to the query (its final not sent, as a store
+    stopped right after answering): at the query's timeout zenoh adds a Timeout error to the
+    answer, before it or after it (both seen). The renewal was answered: nothing is logged, and
+    the answer (a refusal) counts."""
+    from agents.worker import Renewer
+    from population_store.bus import BusOptions, open_session
+    from population_store.protocol import RenewReply, encode
+
+    held: list[object] = []  # the queries, kept: their finals wait until the test lets go
+
+    def store(query) -> None:
+        query.reply(query.key_expr, encode(RenewReply(run=cluster.run, renewed=False)))
+        held.append(query)
+
+    with open_session(BusOptions(connect=(cluster.endpoint,)), deadline_s=30) as other:
+        key = f"ateams/{cluster.run}-held/renew"
+        _q = other.declare_queryable(key, store)
+        wait_for(
+            lambda: any(r.ok is not None for r in cluster.session.get(key, timeout=0.3)),
+            10,
+            "the queryable to be reachable",
+        )
+        probes = len(held)
+        renew = Renewer(cluster.session, cluster.keys, cluster.run, "w1", timeout_s=0.5)
+        renew.key = key
+        heard: list[bool] = []  # whether each reply the renewer heard was an answer
+        hear = renew.heard
+        renew.heard = lambda job_id, reply: (heard.append(reply.ok is not None), hear(job_id, reply))  # type: ignore[method-assign]
+        with caplog.at_level(logging.WARNING, logger="ateams.worker"):
+            assert renew(7)
+            wait_for(lambda: heard, 10, "the renewal's answer")
+            # A witness query asked after the renewal with twice its timeout: when it ends, the
+            # renewal's Timeout error (at 0.5 s) has come and gone.
+            witness = threading.Event()
+            cluster.session.get(
+                key, handler=zenoh.handlers.Callback(lambda _r: None, witness.set), timeout=1.0
+            )
+            wait_for(witness.is_set, 10, "the witness query to end")
+        assert len(held) == probes + 2, "the queryable did not hold both queries: nothing was tested"
+        assert heard == [True], heard
+        assert not renew(7), "the answer (a refusal) was not heard"
+        assert not [r for r in caplog.records if "lease of job 7" in r.getMessage()]
+        held.clear()
 
 
 def test_a_plan_that_kills_its_solver_is_recorded_failed_and_the_worker_lives(cluster: Cluster) -> None:
