@@ -255,9 +255,12 @@ class Keys:
 def request(
     session: zenoh.Session, key: str, msg: BaseModel, reply_type: type[M], timeout_s: float = 5.0
 ) -> M:
-    """One query, one decoded reply; raises ProtocolError or TimeoutError."""
-    replies = session.get(key, payload=encode(msg), timeout=timeout_s)
-    for reply in replies:
+    """One query, one decoded reply; raises ProtocolError or TimeoutError. The answer is the
+    first ok reply, an error only where none came: a store stopped (or slow) between its answer
+    and the query's final leaves the query open, and at its timeout zenoh adds a ``Timeout``
+    error to the answer, before or after it (``agents.worker.Renewer`` says more)."""
+    replies = list(session.get(key, payload=encode(msg), timeout=timeout_s))
+    for reply in sorted(replies, key=lambda r: r.ok is None):  # the answers first, in order
         return decoded_reply(reply, key, reply_type, timeout_s)
     raise TimeoutError(f"{key}: nobody answers (is the store running, and is the run id right?)")
 

@@ -132,8 +132,8 @@ def test_a_renewal_answered_is_not_logged_as_failed_when_the_querys_end_comes_la
     answer, before it or after it (both seen). The renewal was answered: nothing is logged, and
     the answer (a refusal) counts."""
     from agents.worker import Renewer
-    from population_store.bus import BusOptions, open_session
-    from population_store.protocol import RenewReply, encode
+    from population_store.bus import BusOptions, open_session, request
+    from population_store.protocol import RenewReply, RenewRequest, encode
 
     held: list[object] = []  # the queries, kept: their finals wait until the test lets go
 
@@ -169,6 +169,10 @@ def test_a_renewal_answered_is_not_logged_as_failed_when_the_querys_end_comes_la
         assert heard == [True], heard
         assert not renew(7), "the answer (a refusal) was not heard"
         assert not [r for r in caplog.records if "lease of job 7" in r.getMessage()]
+        # A request, the same: its answer, not the Timeout zenoh adds to it.
+        ask = RenewRequest(run=cluster.run, worker="w1", job_id=7)
+        for _ in range(3):  # the Timeout came before the answer in some of the runs tried
+            assert request(cluster.session, key, ask, RenewReply, timeout_s=0.3).renewed is False
         held.clear()
 
 
