@@ -12,6 +12,7 @@ the bus and store's cost per evaluation at 10,000 jobs was 1.38 ms against 3.25 
 from __future__ import annotations
 
 import heapq
+from collections.abc import Mapping
 from typing import Protocol
 
 
@@ -30,15 +31,16 @@ class JobQueue:
     entry, and an entry whose job is no longer queued at that priority is dropped when it
     comes to the top (priorities only rise, so a job has one live entry)."""
 
-    def __init__(self) -> None:
+    def __init__(self, jobs: Mapping[int, QueuedJob]) -> None:
+        """``jobs``: the store's, by id (read, never written here)."""
         self._heaps: dict[str, list[tuple[int, int]]] = {}
-        self._jobs: dict[int, QueuedJob] = {}
+        self._jobs = jobs
         self.queued: set[int] = set()
         self.leased: set[int] = set()
 
     def add(self, job: QueuedJob) -> None:
-        """Index a job in its current status (a new one, or one read back from a database)."""
-        self._jobs[job.job_id] = job
+        """Index a job of the store's in its current status (a new one, or one read back from
+        a database)."""
         if job.status == "queued":
             self.queued.add(job.job_id)
             self._push(job)

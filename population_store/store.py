@@ -103,7 +103,7 @@ class MemoryStore:
         self.clock = self.started_at  # the latest time a command was given: what the run has used
         self.saved_clock = self.clock  # when check_stop last saved it
         self.jobs: dict[int, JobState] = {}
-        self.queue = JobQueue()  # the queued and leased ones among them; their status changes there
+        self.queue = JobQueue(self.jobs)  # the queued and leased ones; their status changes there
         self.job_of_key: dict[str, int] = {}
         self.archive: dict[str, Member] = {}
         self.evaluations: dict[str, dict] = {}
