@@ -19,7 +19,15 @@ import zenoh
 from agents.evaluators import evaluate_safely, failed_result
 from agents.process import exit_on_sigterm
 from agents.solver_process import SOLVE_LIMIT_S, SolveCancelled, SolverDied, SolverProcess
-from population_store.bus import JOIN_S, BusOptions, Keys, decoded_reply, open_session, request_retry
+from population_store.bus import (
+    JOIN_S,
+    BusOptions,
+    Keys,
+    decoded_reply,
+    first_answer,
+    open_session,
+    request_retry,
+)
 from population_store.protocol import (
     CompleteReply,
     CompleteRequest,
@@ -99,23 +107,18 @@ class Renewer:
         replies: list[zenoh.Reply] = []
 
         def reply(r: zenoh.Reply) -> None:
-            """An answer is heard at once; an error (a refusal, zenoh's ``Timeout``) only at the
-            query's end, and only if no answer came. Why: zenoh ends a query when the answer's
-            final comes, sent when the store's handler lets go of the query; a store stopped in
-            between leaves the query open, and at its timeout zenoh adds a ``Timeout`` error to
-            the answer, before or after it: heard, it said a renewal that was made failed (a CI
-            run's fault test, twice)."""
+            """An answer is heard at once; an error (a refusal, zenoh's ``Timeout``) at the
+            query's end, where no answer came (``first_answer`` says why)."""
             replies.append(r)
-            if r.ok is not None and sum(x.ok is not None for x in replies) == 1:
+            if r.ok is not None and first_answer(replies) is r:
                 self.heard(job_id, r)
 
         def done() -> None:  # the query is over (answered, timed out, or nobody to answer)
-            if any(r.ok is not None for r in replies):
-                return
-            if replies:
-                self.heard(job_id, replies[0])
-            else:
+            answer = first_answer(replies)
+            if answer is None:
                 log.warning("could not renew the lease of job %d: no answer", job_id)
+            elif answer.ok is None:
+                self.heard(job_id, answer)
 
         self.session.get(
             self.key,

@@ -255,14 +255,20 @@ class Keys:
 def request(
     session: zenoh.Session, key: str, msg: BaseModel, reply_type: type[M], timeout_s: float = 5.0
 ) -> M:
-    """One query, one decoded reply; raises ProtocolError or TimeoutError. The answer is the
-    first ok reply, an error only where none came: a store stopped (or slow) between its answer
-    and the query's final leaves the query open, and at its timeout zenoh adds a ``Timeout``
-    error to the answer, before or after it (``agents.worker.Renewer`` says more)."""
-    replies = list(session.get(key, payload=encode(msg), timeout=timeout_s))
-    for reply in sorted(replies, key=lambda r: r.ok is None):  # the answers first, in order
-        return decoded_reply(reply, key, reply_type, timeout_s)
-    raise TimeoutError(f"{key}: nobody answers (is the store running, and is the run id right?)")
+    """One query, one decoded reply (``first_answer``); raises ProtocolError or TimeoutError."""
+    reply = first_answer(list(session.get(key, payload=encode(msg), timeout=timeout_s)))
+    if reply is None:
+        raise TimeoutError(f"{key}: nobody answers (is the store running, and is the run id right?)")
+    return decoded_reply(reply, key, reply_type, timeout_s)
+
+
+def first_answer(replies: list[zenoh.Reply]) -> zenoh.Reply | None:
+    """A query's reply: its first ok one, an error only where none came (None for none). Why: a
+    store stopped (or slow) between its answer and the query's final leaves the query open, and
+    at its timeout zenoh adds a ``Timeout`` error to the answer, before or after it: taken for
+    the reply, it said a renewal that was made failed (a CI run's fault test, twice), and a
+    request raised TimeoutError for an answered query."""
+    return next((r for r in replies if r.ok is not None), replies[0] if replies else None)
 
 
 def decoded_reply(
