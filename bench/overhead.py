@@ -70,6 +70,14 @@ class Harness:
         req = SubmitRequest(run=self.run, agent=agent, kind="bench", candidates=candidates)
         return request(self.session, self.keys.submit, req, SubmitReply, timeout_s=30)
 
+    def queue(self, plans: list[list[float]]) -> int:
+        """Submit ``plans`` 100 a request: the distinct jobs they make (two random plans may
+        round to one key), the count to wait for."""
+        keys: set[str] = set()
+        for i in range(0, len(plans), 100):
+            keys.update(item.key for item in self.submit(plans[i : i + 100]).items if item.key)
+        return len(keys)
+
     def wait_evaluations(self, n: int, timeout_s: float) -> None:
         end = time.monotonic() + timeout_s
         while not (self.stats and self.stats.evaluations >= n):
@@ -106,12 +114,8 @@ class Harness:
 def per_evaluation_cost(root: Path, n: int, name: str = "trivial") -> dict:
     h = Harness(name, root)
     try:
-        plans = random_plans(load_scenario("scenario1"), n, seed=11)
-        keys: set[str] = set()  # distinct plans: two random ones may round to one
-        for i in range(0, n, 100):
-            keys.update(item.key for item in h.submit(plans[i : i + 100]).items)
+        n = h.queue(random_plans(load_scenario("scenario1"), n, seed=11))
         h.team.start("worker", ["worker", "--evaluator", "sleep:0", *h.bus])
-        n = len(keys)
         h.wait_evaluations(n, 600)
         t = h.completion_times()
     finally:
@@ -189,7 +193,7 @@ def worker_scaling(root: Path, n: int, pairs: int = 3) -> dict:
     def rate(workers: int) -> float:
         h = Harness(f"real{next(runs)}", root)
         try:
-            n_jobs = len({item.key for item in h.submit(plans).items})
+            n_jobs = h.queue(plans)
             for i in range(workers):
                 h.team.start(f"worker{i}", ["worker", *h.bus])
             h.wait_evaluations(n_jobs, 900)
