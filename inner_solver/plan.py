@@ -113,7 +113,7 @@ def canonical_plan(scenario: Scenario, params: Sequence[float]) -> Plan:
     wlo, whi = scenario.wait_min
     waits = []
     for name, w in (("w1", w1), ("w2", w2)):
-        wr = round(w)
+        wr = math.floor(w + 0.5)  # the nearest minute, a half up (``round`` sends 2.5 to 2, 3.5 to 4)
         if not wlo <= wr <= whi:
             rounded = "" if wr == w else f" (rounds to {wr:g})"
             raise ParamError(

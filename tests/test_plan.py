@@ -35,6 +35,14 @@ def test_rounding_and_key() -> None:
     assert plan.key == "b1@1413,b2@11280,w20,w20,d1"
 
 
+def test_a_half_minute_of_wait_rounds_up_whatever_its_parity() -> None:
+    """Python's ``round`` sends a half to the even minute: 2.5 and 3.5 became 2 and 4."""
+    s = load_scenario("scenario1")
+    for w, whole in ((2.5, 3), (3.5, 4), (20.5, 21), (2.49, 2)):
+        plan = canonical_plan(s, [4.99, 11.65, 14.70, 4.02, w, w, 1.0])
+        assert (plan.wait1_min, plan.wait2_min) == (whole, whole)
+
+
 @settings(max_examples=200, deadline=None)
 @given(
     fx=st.floats(0, 1),
@@ -76,6 +84,10 @@ def test_a_bad_key_is_named(key: str, message: str) -> None:
         ([4.99, 11.65, 14.70, 4.02, 1, 20, 1], "w1 = 1 min is outside the wait range [2, 50]"),
         ([4.99, 11.65, 14.70, 4.02, 20, 51, 1], "w2 = 51 min is outside the wait range [2, 50]"),
         ([4.99, 11.65, 14.70, 4.02, 1.4, 20, 1], r"w1 = 1.4 min \(rounds to 1\) is outside the wait range"),
+        (
+            [4.99, 11.65, 14.70, 4.02, 20, 50.5, 1],
+            r"w2 = 50.5 min \(rounds to 51\) is outside the wait range",
+        ),
         ([4.99, 11.65, 14.70, 4.02, 20, 20, 0], "depot = 0 must be 1, 2 or 3"),
         ([4.99, 11.65, 14.70, 4.02, 20, 20, 1.5], "depot = 1.5 must be 1, 2 or 3"),
         ([3.0, 11.65, 14.70, 4.02, 20, 20, 1], "s1x = 3 is outside stop 1's range [3.897, 6.037] km"),
