@@ -19,7 +19,7 @@ CREATE TABLE IF NOT EXISTS meta (k TEXT PRIMARY KEY, v TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS jobs (
   job_id INTEGER PRIMARY KEY, key TEXT NOT NULL, params TEXT NOT NULL, agent TEXT NOT NULL,
   status TEXT NOT NULL, worker TEXT, lease_until REAL NOT NULL, attempt INTEGER NOT NULL,
-  waiters TEXT NOT NULL);
+  waiters TEXT NOT NULL, priority INTEGER NOT NULL DEFAULT 0);
 CREATE TABLE IF NOT EXISTS archive (key TEXT PRIMARY KEY, member TEXT NOT NULL, evaluation TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS population (key TEXT PRIMARY KEY);
 CREATE TABLE IF NOT EXISTS agents (agent TEXT PRIMARY KEY, kind TEXT NOT NULL, asked INTEGER NOT NULL,
@@ -83,6 +83,7 @@ class SqliteStore(MemoryStore):
         self.db.execute("PRAGMA journal_mode=WAL")
         self.db.execute("PRAGMA synchronous=NORMAL")  # durable against a process crash in WAL mode
         self.db.executescript(SCHEMA)
+        self.jobs_have_priority = True
         self.db.execute("BEGIN")
         self._save_config()
         self._save_meta()
@@ -168,9 +169,13 @@ class SqliteStore(MemoryStore):
         self.seq = state["seq"]
         self.next_job_id = state["next_job_id"]
         self.stop_reason = state["stop_reason"]
+        # A run recorded before jobs kept their priority has none (0, as its resume had); the
+        # column is added at its first write (``_save_job``), not by a reader such as a report.
+        self.jobs_have_priority = "priority" in {c[1] for c in self.db.execute("PRAGMA table_info(jobs)")}
+        priority = "priority" if self.jobs_have_priority else "0"
         for row in self.db.execute(
-            "SELECT job_id, key, params, agent, status, worker, lease_until, attempt, waiters FROM jobs "
-            "ORDER BY job_id"
+            "SELECT job_id, key, params, agent, status, worker, lease_until, attempt, waiters, "
+            f"{priority} FROM jobs ORDER BY job_id"
         ):
             job = JobState(
                 row[0],
@@ -182,6 +187,7 @@ class SqliteStore(MemoryStore):
                 row[6],
                 row[7],
                 set(json.loads(row[8])),
+                row[9],
             )
             self.jobs[job.job_id] = job
             self.queue.add(job)
@@ -228,8 +234,11 @@ class SqliteStore(MemoryStore):
         self.db.execute("INSERT OR REPLACE INTO meta VALUES ('state', ?)", (json.dumps(state),))
 
     def _save_job(self, job: JobState) -> None:
+        if not self.jobs_have_priority:
+            self.db.execute("ALTER TABLE jobs ADD COLUMN priority INTEGER NOT NULL DEFAULT 0")
+            self.jobs_have_priority = True
         self.db.execute(
-            "INSERT OR REPLACE INTO jobs VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            "INSERT OR REPLACE INTO jobs VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
             (
                 job.job_id,
                 job.key,
@@ -240,6 +249,7 @@ class SqliteStore(MemoryStore):
                 job.lease_until,
                 job.attempt,
                 json.dumps(sorted(job.waiters)),
+                job.priority,
             ),
         )
 

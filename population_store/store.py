@@ -7,8 +7,8 @@ Rules (both backends keep them):
   (the agent served least recently first), then in submission order; a job asked for
   again at a higher priority is raised to it. Turns keep the workers shared among the
   agents as a lockstep run shares them: in submission order alone an agent that asks 10
-  at a time gets 10 evaluations for the GA's 4. Priorities and turns live in memory only:
-  a resumed run leases its queued jobs in submission order.
+  at a time gets 10 evaluations for the GA's 4. Priorities are recorded with their jobs;
+  turns live in memory only: a resumed run starts them afresh.
 - A leased job goes back to the queue when its lease runs out or its worker is gone;
   a late result for a job that is not done yet is still accepted (idempotent), and
   only the first result of a key is recorded: later ones are acknowledged as duplicates.

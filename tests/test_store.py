@@ -475,6 +475,54 @@ def test_agents_take_turns_for_the_workers(make) -> None:
     assert [s.lease("w", now=0.0).key for _ in range(2)] == ["n0", "c3"]
 
 
+def test_a_resumed_run_leases_its_urgent_jobs_first(tmp_path: Path) -> None:
+    """Priorities are recorded with their jobs: a resumed run leased every queued job in
+    submission order, its urgent ones (a raised one, one asked again while leased) too."""
+    db = tmp_path / "run.db"
+    s = SqliteStore(db, _config(), now=0.0)
+    s.submit("ga-1", "ga", [("a", [1.0]), ("b", [2.0]), ("c", [3.0])])
+    s.submit("nm-1", "nm", [("c", [3.0])], priority=2)  # c raised
+    held = s.lease("w1", now=1.0)
+    assert held.key == "c"
+    s.submit("sweep-1", "sweep", [("c", [3.0])], priority=5)  # asked for again while leased
+    s.submit("sweep-1", "sweep", [("d", [4.0])], priority=1)
+    s.close()
+    r = SqliteStore.create_or_open(db, None)
+    assert r.release_worker("w1") == 1
+    assert [r.lease("w2", now=2.0).key for _ in range(4)] == ["c", "d", "a", "b"]
+
+
+def test_a_run_recorded_before_jobs_kept_their_priority_resumes_and_records_it(tmp_path: Path) -> None:
+    """Its jobs read back at priority 0, and its jobs table gets the column at the first
+    write, not from a reader (a report of a live run)."""
+    import sqlite3
+
+    db = tmp_path / "old.db"
+    s = SqliteStore(db, _config(), now=0.0)
+    s.submit("ga-1", "ga", [("a", [1.0]), ("b", [2.0])])
+    s.close()
+    con = sqlite3.connect(db)
+    con.execute("ALTER TABLE jobs DROP COLUMN priority")
+    con.commit()
+    con.close()
+
+    def columns() -> set[str]:
+        con = sqlite3.connect(db)
+        try:
+            return {c[1] for c in con.execute("PRAGMA table_info(jobs)")}
+        finally:
+            con.close()
+
+    SqliteStore.create_or_open(db, None).close()  # read only
+    assert "priority" not in columns()
+    r = SqliteStore.create_or_open(db, None)
+    assert {j.priority for j in r.jobs.values()} == {0}
+    r.submit("nm-1", "nm", [("b", [2.0])], priority=3)
+    r.close()
+    assert "priority" in columns()
+    assert SqliteStore.create_or_open(db, None).lease("w", now=1.0).key == "b"
+
+
 def test_members_recorded_without_a_tie_break_get_it_on_resume(tmp_path: Path) -> None:
     """A run recorded before members kept their tie-break resumes under one rule: each member's
     is computed again from its stored evaluation (else, under mission_time, the old members
