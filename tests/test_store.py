@@ -547,6 +547,22 @@ def test_members_recorded_without_a_tie_break_get_it_on_resume(tmp_path: Path) -
     assert s.archive["old"].tie_min == 3.0
 
 
+def test_an_agents_stale_queue_entries_do_not_pile_up_under_its_oldest_job(make) -> None:
+    """A job asked for again urgently leaves its first entry stale; under a job of the agent
+    that is never leased (always outranked) such entries were never reached and grew with every
+    request: now the heap is rebuilt once they outnumber the live ones."""
+    s = make()
+    s.submit("nm", "nm", [("oldest", [0.0])])
+    for i in range(1000):
+        s.submit("nm", "nm", [(f"k{i}", [float(i)])])
+        s.submit("nm", "nm", [(f"k{i}", [float(i)])], priority=1)  # raised: its first entry stale
+        job = s.lease("w", now=float(i))
+        assert job.key == f"k{i}"
+        s.complete(job.job_id, job.key, _ev(job.key, 1.0), now=float(i))
+    assert s.queue.entries() < 100  # of 1001 entries pushed; 1001 without the rebuild
+    assert s.lease("w", now=1000.0).key == "oldest"
+
+
 def _rule_pick(s: MemoryStore) -> str | None:
     """The leasing rule as the store once computed it, by scanning every job: the highest
     priority, then the agent served least recently, then the oldest job."""
@@ -557,13 +573,19 @@ def _rule_pick(s: MemoryStore) -> str | None:
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_the_indexed_queue_leases_as_the_rule_says_through_every_kind_of_change(make, seed: int) -> None:
+def test_the_indexed_queue_leases_as_the_rule_says_through_every_kind_of_change(
+    make, seed: int, monkeypatch
+) -> None:
     """Submissions, raised priorities, leases, expiries, released workers, results (late ones
     too) and removals in a random order: each lease is the job the rule picks from all the
     jobs, the queued and leased counts are the jobs' statuses, and the feasible count is the
-    population's."""
+    population's. On odd seeds every heap is rebuilt as soon as it holds a stale entry more
+    than it has live ones."""
     import random
 
+    from population_store import job_queue
+
+    monkeypatch.setattr(job_queue, "STALE_SLACK", 0 if seed % 2 else job_queue.STALE_SLACK)
     rng = random.Random(seed)
     s, now, leased = make(), 0.0, []
     for _ in range(400):
