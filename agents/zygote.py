@@ -38,7 +38,7 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
@@ -312,19 +312,27 @@ class Zygote:
 
     def _next(self, timeout_s: float, what: str) -> tuple[Any, ...]:
         """The next message that is not an exit (those are recorded), within ``timeout_s``."""
+        msg = self._pump(timeout_s)
+        if msg is None:
+            self.close()
+            raise ZygoteError(f"did not answer within {timeout_s:.0f} s {what}")
+        if msg[0] == "lost":
+            code = self.process.poll()
+            ended = f"exit code {code}" if code is not None else "its end not seen yet"
+            raise ZygoteError(f"ended ({ended}) {what}")
+        return msg
+
+    def _pump(self, timeout_s: float, until: Callable[[], bool] = lambda: False) -> tuple[Any, ...] | None:
+        """Messages for up to ``timeout_s``, each exit recorded, until ``until()`` holds (None),
+        the deadline passes (None) or another message comes (that one; ``("lost",)`` if the
+        zygote has ended)."""
         deadline = time.monotonic() + timeout_s
-        while True:
+        while not until():
             msg = self._recv(max(0.0, deadline - time.monotonic()))
-            if msg is None:
-                self.close()
-                raise ZygoteError(f"did not answer within {timeout_s:.0f} s {what}")
-            if msg[0] == "lost":
-                code = self.process.poll()
-                ended = f"exit code {code}" if code is not None else "its end not seen yet"
-                raise ZygoteError(f"ended ({ended}) {what}")
-            if msg[0] != "exit":
+            if msg is None or msg[0] != "exit":
                 return msg
             self.codes[msg[1]] = msg[2]
+        return None
 
     def _recv(self, timeout_s: float) -> tuple[Any, ...] | None:
         """One message within ``timeout_s`` (None if none came), ``("lost",)`` if the zygote
@@ -341,14 +349,9 @@ class Zygote:
             return ("lost",)
 
     def code(self, pid: int, timeout_s: float = 0.0) -> int | None:
-        """``pid``'s exit code, waiting up to ``timeout_s`` for it; None while it runs."""
-        deadline = time.monotonic() + timeout_s
-        while pid not in self.codes:
-            msg = self._recv(max(0.0, deadline - time.monotonic()))
-            if msg is None or msg[0] == "lost":
-                break
-            if msg[0] == "exit":
-                self.codes[msg[1]] = msg[2]
+        """``pid``'s exit code, waiting up to ``timeout_s`` for it; None while it runs (every
+        answer to a ``start`` is read by ``start`` itself: none can come here)."""
+        self._pump(timeout_s, lambda: pid in self.codes)
         return self.codes.get(pid)
 
     def _lost(self) -> None:
