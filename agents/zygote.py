@@ -349,9 +349,12 @@ class Zygote:
             return ("lost",)
 
     def code(self, pid: int, timeout_s: float = 0.0) -> int | None:
-        """``pid``'s exit code, waiting up to ``timeout_s`` for it; None while it runs (every
-        answer to a ``start`` is read by ``start`` itself: none can come here)."""
-        self._pump(timeout_s, lambda: pid in self.codes)
+        """``pid``'s exit code, waiting up to ``timeout_s`` for it; None while it runs."""
+        deadline = time.monotonic() + timeout_s
+        while (msg := self._pump(max(0.0, deadline - time.monotonic()), lambda: pid in self.codes)) and (
+            msg[0] != "lost"
+        ):
+            pass  # a start's answer that came after its wait was interrupted (Ctrl-C): nobody's
         return self.codes.get(pid)
 
     def _lost(self) -> None:

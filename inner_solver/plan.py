@@ -1,7 +1,7 @@
 """The canonical 7-parameter UGV plan: validation, projection and rounding.
 
 ``(s1x, s1y, s2x, s2y, w1, w2, depot)``. Each stop is projected onto its range's
-road section and rounded to 1 m along the branch, waits to whole minutes, the
+road section and rounded to 1 m along the branch, waits to the nearest whole minute (a half up), the
 depot to an integer. The canonical form is a solution's identity (duplicates,
 cache keys), and a canonical plan is always a valid input.
 """

@@ -32,7 +32,7 @@ class JobQueue:
     heap entry is ``(-priority, job_id)``; raising a queued job's priority pushes a second
     entry, and an entry whose job is no longer queued at that priority is dropped when it
     comes to the top (priorities only rise, so a job has one live entry), or when the stale
-    entries of the agent's heap outnumber its live ones (``_push``)."""
+    entries of the agent's heap outnumber its live ones by more than STALE_SLACK (``_push``)."""
 
     def __init__(self, jobs: Mapping[int, QueuedJob]) -> None:
         """``jobs``: the store's, by id (read, never written here)."""
@@ -89,7 +89,8 @@ class JobQueue:
         job.status = "done"
 
     def entries(self) -> int:
-        """The heap entries held, live and stale: in proportion to the queued jobs."""
+        """The heap entries held, live and stale: at most twice the queued jobs and STALE_SLACK
+        an agent, as of each agent's last push."""
         return sum(len(h) for h in self._heaps.values())
 
     def leased_jobs(self) -> list[QueuedJob]:
@@ -97,8 +98,9 @@ class JobQueue:
         return [self._jobs[i] for i in sorted(self.leased)]
 
     def _queue(self, job: QueuedJob) -> None:
-        self.queued.add(job.job_id)
-        self._live[job.agent] = self._live.get(job.agent, 0) + 1
+        if job.job_id not in self.queued:
+            self.queued.add(job.job_id)
+            self._live[job.agent] = self._live.get(job.agent, 0) + 1
         job.status = "queued"
         self._push(job)
 

@@ -28,6 +28,7 @@ CREATE TABLE IF NOT EXISTS history (i INTEGER PRIMARY KEY AUTOINCREMENT, entry T
 """
 
 
+JOB_COLUMNS = "job_id, key, params, agent, status, worker, lease_until, attempt, waiters, priority"
 TABLES = {"meta", "jobs", "archive", "population", "agents", "history", "sqlite_sequence"}
 
 
@@ -82,8 +83,8 @@ class SqliteStore(MemoryStore):
         self.db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
         self.db.execute("PRAGMA journal_mode=WAL")
         self.db.execute("PRAGMA synchronous=NORMAL")  # durable against a process crash in WAL mode
-        self.db.executescript(SCHEMA)
-        self.jobs_have_priority = True
+        self.db.executescript(SCHEMA)  # leaves the tables of a run that never recorded its settings
+        self.jobs_have_priority = _has_priority(self.db)
         self.db.execute("BEGIN")
         self._save_config()
         self._save_meta()
@@ -171,7 +172,7 @@ class SqliteStore(MemoryStore):
         self.stop_reason = state["stop_reason"]
         # A run recorded before jobs kept their priority has none (0, as its resume had); the
         # column is added at its first write (``_save_job``), not by a reader such as a report.
-        self.jobs_have_priority = "priority" in {c[1] for c in self.db.execute("PRAGMA table_info(jobs)")}
+        self.jobs_have_priority = _has_priority(self.db)
         priority = "priority" if self.jobs_have_priority else "0"
         for row in self.db.execute(
             "SELECT job_id, key, params, agent, status, worker, lease_until, attempt, waiters, "
@@ -238,7 +239,7 @@ class SqliteStore(MemoryStore):
             self.db.execute("ALTER TABLE jobs ADD COLUMN priority INTEGER NOT NULL DEFAULT 0")
             self.jobs_have_priority = True
         self.db.execute(
-            "INSERT OR REPLACE INTO jobs VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            f"INSERT OR REPLACE INTO jobs ({JOB_COLUMNS}) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
             (
                 job.job_id,
                 job.key,
@@ -275,6 +276,11 @@ class SqliteStore(MemoryStore):
     def _commit(self) -> None:
         self.db.execute("COMMIT")
         self.db.execute("BEGIN")
+
+
+def _has_priority(db: sqlite3.Connection) -> bool:
+    """Whether the jobs table has its priority column (added after the first release)."""
+    return "priority" in {c[1] for c in db.execute("PRAGMA table_info(jobs)")}
 
 
 def _rows(path: str | Path, sql: str) -> list[tuple]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sqlite3
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -485,11 +486,35 @@ def test_a_resumed_run_leases_its_urgent_jobs_first(tmp_path: Path) -> None:
     held = s.lease("w1", now=1.0)
     assert held.key == "c"
     s.submit("sweep-1", "sweep", [("c", [3.0])], priority=5)  # asked for again while leased
-    s.submit("sweep-1", "sweep", [("d", [4.0])], priority=1)
+    s.submit("sweep-1", "sweep", [("d", [4.0])], priority=3)  # c leads it at 5 only, not at 2
     s.close()
     r = SqliteStore.create_or_open(db, None)
     assert r.release_worker("w1") == 1
     assert [r.lease("w2", now=2.0).key for _ in range(4)] == ["c", "d", "a", "b"]
+
+
+OLD_JOBS = """CREATE TABLE jobs (
+  job_id INTEGER PRIMARY KEY, key TEXT NOT NULL, params TEXT NOT NULL, agent TEXT NOT NULL,
+  status TEXT NOT NULL, worker TEXT, lease_until REAL NOT NULL, attempt INTEGER NOT NULL,
+  waiters TEXT NOT NULL)"""  # the jobs table before it kept their priority
+
+
+def _with_old_jobs_table(db: Path, keep_config: bool = True) -> None:
+    """The database as a release before the priority column wrote it (its rows kept)."""
+    import sqlite3
+
+    con = sqlite3.connect(db)
+    con.executescript(
+        "ALTER TABLE jobs RENAME TO jobs_new;"
+        f"{OLD_JOBS};"
+        "INSERT INTO jobs SELECT job_id, key, params, agent, status, worker, lease_until, attempt,"
+        " waiters FROM jobs_new;"
+        "DROP TABLE jobs_new;"
+    )
+    if not keep_config:
+        con.execute("DELETE FROM meta")
+    con.commit()
+    con.close()
 
 
 def test_a_run_recorded_before_jobs_kept_their_priority_resumes_and_records_it(tmp_path: Path) -> None:
@@ -501,10 +526,7 @@ def test_a_run_recorded_before_jobs_kept_their_priority_resumes_and_records_it(t
     s = SqliteStore(db, _config(), now=0.0)
     s.submit("ga-1", "ga", [("a", [1.0]), ("b", [2.0])])
     s.close()
-    con = sqlite3.connect(db)
-    con.execute("ALTER TABLE jobs DROP COLUMN priority")
-    con.commit()
-    con.close()
+    _with_old_jobs_table(db)
 
     def columns() -> set[str]:
         con = sqlite3.connect(db)
@@ -521,6 +543,18 @@ def test_a_run_recorded_before_jobs_kept_their_priority_resumes_and_records_it(t
     r.close()
     assert "priority" in columns()
     assert SqliteStore.create_or_open(db, None).lease("w", now=1.0).key == "b"
+
+
+def test_an_old_releases_tables_without_a_recorded_run_take_a_new_one(tmp_path: Path) -> None:
+    """Tables made but no settings recorded (a crash in between): a new run is created there,
+    and its first job is written into the old jobs table, its column added first."""
+    db = tmp_path / "old.db"
+    SqliteStore(db, _config(), now=0.0).close()
+    _with_old_jobs_table(db, keep_config=False)
+    s = SqliteStore(db, _config(), now=0.0)
+    s.submit("ga-1", "ga", [("a", [1.0])], priority=2)
+    s.close()
+    assert SqliteStore.create_or_open(db, None).jobs[1].priority == 2
 
 
 def test_members_recorded_without_a_tie_break_get_it_on_resume(tmp_path: Path) -> None:
@@ -616,4 +650,6 @@ def test_the_indexed_queue_leases_as_the_rule_says_through_every_kind_of_change(
             s.release_worker(rng.choice(["w1", "w2"]))
         statuses = [j.status for j in s.jobs.values()]
         assert s.counts() == (statuses.count("queued"), statuses.count("leased"))
+        live = {a: n for a, n in s.queue._live.items() if n}
+        assert live == dict(Counter(j.agent for j in s.jobs.values() if j.status == "queued"))
         assert s.feasible_members == sum(s.archive[k].feasible for k in s.population)
