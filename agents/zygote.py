@@ -354,7 +354,7 @@ class Zygote:
         while (msg := self._pump(max(0.0, deadline - time.monotonic()), lambda: pid in self.codes)) and (
             msg[0] != "lost"
         ):
-            pass  # a start's answer that came after its wait was interrupted (Ctrl-C): nobody's
+            pass  # an answer to a start whose wait was interrupted (Ctrl-C): nobody waits for it
         return self.codes.get(pid)
 
     def _lost(self) -> None:
