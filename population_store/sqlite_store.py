@@ -28,7 +28,22 @@ CREATE TABLE IF NOT EXISTS history (i INTEGER PRIMARY KEY AUTOINCREMENT, entry T
 """
 
 
-JOB_COLUMNS = "job_id, key, params, agent, status, worker, lease_until, attempt, waiters, priority"
+# The jobs table's columns, in JobState's order, for reading and writing it by name.
+JOB_COLUMNS = (
+    "job_id",
+    "key",
+    "params",
+    "agent",
+    "status",
+    "worker",
+    "lease_until",
+    "attempt",
+    "waiters",
+    "priority",
+)
+SAVE_JOB = (
+    f"INSERT OR REPLACE INTO jobs ({', '.join(JOB_COLUMNS)}) VALUES ({', '.join('?' * len(JOB_COLUMNS))})"
+)
 TABLES = {"meta", "jobs", "archive", "population", "agents", "history", "sqlite_sequence"}
 
 
@@ -173,11 +188,8 @@ class SqliteStore(MemoryStore):
         # A run recorded before jobs kept their priority has none (0, as its resume had); the
         # column is added at its first write (``_save_job``), not by a reader such as a report.
         self.jobs_have_priority = _has_priority(self.db)
-        priority = "priority" if self.jobs_have_priority else "0"
-        for row in self.db.execute(
-            "SELECT job_id, key, params, agent, status, worker, lease_until, attempt, waiters, "
-            f"{priority} FROM jobs ORDER BY job_id"
-        ):
+        columns = JOB_COLUMNS if self.jobs_have_priority else (*JOB_COLUMNS[:-1], "0")
+        for row in self.db.execute(f"SELECT {', '.join(columns)} FROM jobs ORDER BY job_id"):
             job = JobState(
                 row[0],
                 row[1],
@@ -239,7 +251,7 @@ class SqliteStore(MemoryStore):
             self.db.execute("ALTER TABLE jobs ADD COLUMN priority INTEGER NOT NULL DEFAULT 0")
             self.jobs_have_priority = True
         self.db.execute(
-            f"INSERT OR REPLACE INTO jobs ({JOB_COLUMNS}) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            SAVE_JOB,
             (
                 job.job_id,
                 job.key,
