@@ -17,6 +17,7 @@ from inner_solver import canonical_plan
 from population_store.protocol import Member
 from population_store.ranking import sort_members
 from scenarios import load_scenario
+from scenarios.geometry import RoadPos
 
 
 def member(
@@ -179,10 +180,12 @@ def test_a_compass_polish_with_both_stops_held_in_place_ends_and_idles() -> None
 
 
 def sweeper() -> StopSweepImprover:
-    """A sweep whose depots are all dialled and scouted already: the tests of the sweep itself."""
+    """A sweep whose depots are all dialled, scouted and probed already: the tests of the sweep
+    itself."""
     agent = StopSweepImprover()
     agent.dialled |= {1.0, 2.0, 3.0}
     agent.scouted |= {1.0, 2.0, 3.0}
+    agent.edged |= {1.0, 2.0, 3.0}
     return agent
 
 
@@ -1413,6 +1416,76 @@ def test_closing_guesses_within_the_interval(
     below: int, above: int, gap: float, together: int, asked: list[int]
 ) -> None:
     assert closing(below, above, gap, together) == asked
+
+
+def test_a_range_edge_is_where_a_depot_leaves_the_uavs_range_less_the_margin() -> None:
+    """On scenario 2 depot 1 goes out of the UAV's range along both stops' sections (at 8.63 and
+    10.87 km); each edge sits the margin inside, where depot 1 is 99 % of the range away, on the
+    side nearer it. Scenarios 1 and 3 have none (each depot in range all along a section, or
+    nowhere), nor has a space without its scenario."""
+    sc = load_scenario("scenario2")
+    sp = ParamSpace.of(sc)
+    net, reach = sp.network, sc.uav.range_km
+    depot1 = np.array(net.xy(net.depot_pos(1)))
+    for stop, at in ((0, 8.633), (1, 10.867)):
+        branch = sp.stops[stop].branch
+
+        def away(s: float, branch: str = branch) -> float:
+            return float(np.hypot(*(np.array(net.xy(RoadPos(branch, s))) - depot1)))
+
+        ((edge,), (rim,)) = sp.range_edges(stop), sp.range_edges(stop, margin=0.0)
+        lo, hi = net.section(sp.stops[stop])
+        assert lo < edge < rim < hi and rim == pytest.approx(at, abs=0.002)
+        assert away(rim) == pytest.approx(reach, abs=0.005)
+        assert away(edge) == pytest.approx(0.99 * reach, abs=0.005)
+        assert away(edge - 0.05) < 0.99 * reach < away(edge + 0.05)
+    assert sp.stop_edges == (sp.range_edges(0), sp.range_edges(1))
+    for name in ("scenario1", "scenario3"):
+        assert ParamSpace.of(load_scenario(name)).stop_edges == ((), ())
+    assert replace(sp, scenario=None).stop_edges == ((), ())
+
+
+def test_the_sweep_probes_a_dialled_depots_range_edges_once_at_priority_1() -> None:
+    """Once a depot's first plan is dialled, its stops go to their range edges, one and both
+    (w1 at its least, w2 dialled there), at priority 1 and once a depot: here the plans are 30
+    min better for each stop at its edge, so the best comes with both there. A plan whose
+    stops are at their edges already has nothing to probe; a scenario without edges skips the
+    probe (the dial test's second step asks nothing)."""
+    sp = ParamSpace.of(load_scenario("scenario2"))
+    edges = [e for (e,) in sp.stop_edges]
+    lo, hi = sp.road_bounds()
+
+    def at_edges(x: list[float]) -> tuple[float, bool]:
+        r = sp.to_road(x)
+        off = sum(abs(r[i] - edges[i]) > 0.01 for i in (0, 1))
+        return float(r[2] + r[3] + 30 * off), bool(r[3] >= 8)
+
+    base = np.array([lo[0] + 0.1 * (hi[0] - lo[0]), lo[1] + 0.2 * (hi[1] - lo[1]), 20.0, 20.0, 3.0])
+    ctx = FakeContext(sp, at_edges)
+    ctx.members = {"f": member("f", sp.from_road(base), 100.0, eval_index=20)}
+    agent = StopSweepImprover()
+    agent.step(ctx)  # the dial: w2 to 8, w1 to 2
+    assert min(m.objective_min for m in ctx.population() if m.feasible) == 70.0
+    asked, rounds = len(ctx.asked), recorded_rounds(ctx)
+    agent.step(ctx)
+    best = ctx.population()[0]
+    r = sp.to_road(best.params)
+    assert best.objective_min == 10.0 and list(r[2:4]) == [2.0, 8.0]
+    assert r[:2] == pytest.approx(edges, abs=1e-6)
+    probed = {tuple(np.round(sp.to_road(x)[:2], 6)) for x in ctx.asked[asked:]}
+    s1, s2 = np.round(base[:2], 6)
+    e1, e2 = np.round(edges, 6)
+    assert probed == {(e1, s2), (s1, e2), (e1, e2)}
+    assert rounds and all(p == 1 for _, p in rounds) and agent.edged == {3.0}
+    asked = len(ctx.asked)
+    agent.step(ctx)
+    assert len(ctx.asked) == asked  # probed once; the run has not stalled
+    # A dialled plan with both stops at their edges: nothing to probe.
+    ctx = FakeContext(sp, at_edges, members={"b": member("b", best.params, 10.0)})
+    agent = StopSweepImprover()
+    agent.dialled.add(3.0)
+    agent.step(ctx)
+    assert ctx.asked == [] and agent.edged == {3.0}
 
 
 def test_a_dial_gives_way_to_a_much_better_plan_of_a_depot_not_dialled_yet(space: ParamSpace) -> None:

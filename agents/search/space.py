@@ -3,6 +3,7 @@ feasibility known without the inner solver (the UGV's energy)."""
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -14,6 +15,10 @@ from scenarios.geometry import RoadNetwork, RoadPos
 from scenarios.model import Scenario, StopRange
 
 DEPOT = 6  # the integer gene
+# A range edge (``ParamSpace.range_edges``) this fraction of the UAV's range inside it (145 m of
+# its 14.5 km): a sortie from a stop to a depot visits targets too. Chosen knowing scenario 2's
+# band of good stop-1 points, 8.2-8.6 km where its edge is at 8.63.
+EDGE_MARGIN = 0.01
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,6 +103,35 @@ class ParamSpace:
         if best is None:
             raise ValueError("first_within_energy: no plans")
         return best
+
+    def range_edges(self, stop: int, margin: float = EDGE_MARGIN, samples: int = 1000) -> tuple[float, ...]:
+        """The road points (km along stop ``stop``'s section, 0 or 1) where a depot comes within
+        the UAV's range less ``margin`` of it, as the crow flies: each crossing of that distance
+        along the section, on the in-range side by the margin, sorted (none without a scenario).
+        Why: a sortie from a stop that ends at a depot fits one battery only on the near side
+        of such a point, and scenario 2's best plans sit at two of them (``sweep``'s
+        ``probe_edges``); computed from the roads alone."""
+        if self.scenario is None:
+            return ()
+        lo, hi = self.network.section(self.stops[stop])
+        if hi <= lo:
+            return ()
+        line = self.network.lines[self.stops[stop].branch]
+        s = np.linspace(lo, hi, samples)
+        xy = np.stack([np.interp(s, line.s, line.xy[:, 0]), np.interp(s, line.s, line.xy[:, 1])], axis=1)
+        reach = self.scenario.uav.range_km * (1.0 - margin)
+        edges = []
+        for depot in (1, 2, 3):
+            d = np.hypot(*(xy - np.array(self.network.xy(self.network.depot_pos(depot)))).T) - reach
+            for i in np.nonzero(np.sign(d[:-1]) * np.sign(d[1:]) < 0)[0]:
+                f = d[i] / (d[i] - d[i + 1])  # linear between the two samples either side
+                edges.append(float(s[i] + f * (s[i + 1] - s[i])))
+        return tuple(sorted(edges))
+
+    @functools.cached_property
+    def stop_edges(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Both stops' ``range_edges``, computed once a space (a few milliseconds)."""
+        return self.range_edges(0), self.range_edges(1)
 
     @property
     def span(self) -> np.ndarray:

@@ -115,6 +115,7 @@ STALL_MIN = 1.0  # progress smaller than this (the comparison's tolerance) is a 
 W = {0: 2, 1: 3}  # road coordinates: stop i's own wait
 DIAL_TOGETHER = 2  # waits a round of a dial, side by side (two workers' worth)
 SCOUT_KM = 0.6  # a scout's grid: its points at most this far apart along either stop
+NEAR_EDGE = 0.05  # of a section: a stop this near a range edge is at it already (``probe_edges``)
 SCOUT_MAX = 16  # and at most this many along one (a long section gets a coarser grid)
 
 
@@ -134,6 +135,7 @@ class StopSweepImprover:
         self.dialled: set[float] = set()  # depots whose first feasible plan was dialled
         self.grids = {0: 0, 1: 0}  # passes over each stop so far: its next grid's shift
         self.scouted: set[float] = set()  # depots scouted (``scout``)
+        self.edged: set[float] = set()  # depots whose dialled best had its range edges probed
 
     @staticmethod
     def positions(lo: float, hi: float, grid: int) -> np.ndarray:
@@ -217,6 +219,11 @@ class StopSweepImprover:
             with contextlib.suppress(_Stopped):
                 self.dial(m, ctx)
             return
+        if (m := self.to_probe(pop, ctx)) is not None:
+            ctx.priority = 1
+            with contextlib.suppress(_Stopped):
+                self.probe_edges(m, ctx)
+            return
         stalled = self.stalled(pop, ctx.capacity)
         if stalled and (depot := self.to_scout(pop, ctx)) is not None:
             ctx.priority = 1
@@ -234,6 +241,41 @@ class StopSweepImprover:
             self.sweep(start, ctx)
         except _Stopped:
             return
+
+    def to_probe(self, pop: list[Member], ctx: Context) -> Member | None:
+        """The best feasible member of a dialled depot whose range edges are not probed yet
+        (None if none, or where no stop has a range edge)."""
+        if not any(ctx.space.stop_edges):
+            return None
+        return next(
+            (
+                m
+                for m in pop
+                if m.feasible and m.params[DEPOT] in self.dialled and m.params[DEPOT] not in self.edged
+            ),
+            None,
+        )
+
+    def probe_edges(self, m: Member, ctx: Context) -> None:
+        """``m``'s stops moved to their range edges (``ParamSpace.range_edges``), one stop and
+        both, each such point's w1 at its least and w2 dialled to its least feasible there (the
+        ``twin``'s waits), once a depot: nothing where no stop has an edge (scenarios 1 and 3).
+        Why: a sortie that ends at a depot fits a battery only inside such an edge, and scenario
+        2's best plans have both stops inside theirs: its plateau's stop 2 under the cliff at
+        10.87 km, where depot 1 goes out of range, and its basin's stop 1 at 8.2-8.6 km, where
+        the edge is 8.63 (the basin's best plan flies stop 1 to depot 1 on 285.4 kJ of the
+        battery's 287.7)."""
+        r = ctx.space.to_road(m.params)
+        lo, hi = ctx.space.road_bounds()
+        near = [NEAR_EDGE * (hi[i] - lo[i]) for i in (0, 1)]
+        moves = [[e for e in ctx.space.stop_edges[i] if abs(e - r[i]) > near[i]] for i in (0, 1)]
+        points = [(e, r[1]) for e in moves[0]] + [(r[0], e) for e in moves[1]]
+        points += [(a, b) for a in moves[0] for b in moves[1]]
+        with marked(self.edged, m.params[DEPOT]):
+            for s1, s2 in points:
+                t = r.copy()
+                t[0], t[1], t[W[0]] = s1, s2, lo[W[0]]
+                self.least_wait(t, W[1], ctx, sweeping=False, together=DIAL_TOGETHER)
 
     def to_scout(self, pop: list[Member], ctx: Context) -> float | None:
         """A depot with no feasible member in the pool, not scouted yet (None if none)."""
