@@ -94,6 +94,23 @@ a feasible plan, which the dial then takes down. On scenario 1 depot 3's only fe
 a needle at w1 = 50 (35.6-37.0 min, against 91.2 for the best of the other depots in every
 comparison); asynchronous runs, dev seeds 100-104: 5 of 5 reached it (finals 35.59-35.87, its
 target after a median 223 evaluations), against 0 of 5 without the scout (91.25-91.29).
+
+After its dial, each depot's best has its stops probed at their range edges (``probe_edges``):
+the road points where a depot goes out of the UAV's range as the crow flies, 1 % of the range
+inside (``ParamSpace.range_edges``), one stop moved and both, each point's w1 at its least and
+w2 dialled, at priority 1. Why: on scenario 2 both of the runs' regions are such edges, found
+by reading the UAV's routes (``ateams evaluate --route``): the plateau's stop 2 sits under the
+cliff where depot 1 leaves the range from stop 2 (10.87 km), and the basin's best plan flies from
+stop 1 to depot 1 on 285.4 kJ of the battery's 287.7 (its band of stop 1, 8.2-8.6 km, ends at
+that edge, 8.63), then from stop 2 over three targets to depot 3 on 285.4. Before it, the
+plateau came from the NM's walk along stop 2 (a minute per 250 m) or a sweep's pass after the
+stall, and a stop-2 pass from a plateau member whose stop 1 had drifted out of the band found
+nothing. Scenarios 1 and 3 have no edge on either section (each depot in range all along it,
+or nowhere), so nothing changes there. Asynchronous runs, dev seeds 100-104, against the code
+before the same hour: scenario 2's plateau (26.2 min) after 42/43/29/43/44 evaluations against
+139/69/30/120/85, its basin (5 min) after 52/398/157/149/119 against 187/264/140/315/273, within
+a minute of the best found after 192/605/273/249/435 against 330/264/295/315/273 (the finals
+0.03-0.48 against 0.06-0.57).
 """
 
 from __future__ import annotations
