@@ -1422,7 +1422,8 @@ def test_a_range_edge_is_where_a_depot_leaves_the_uavs_range_less_the_margin() -
     """On scenario 2 depot 1 goes out of the UAV's range along both stops' sections (at 8.63 and
     10.87 km); each edge sits the margin inside, where depot 1 is 99 % of the range away, on the
     side nearer it. Scenarios 1 and 3 have none (each depot in range all along a section, or
-    nowhere), nor has a space without its scenario."""
+    nowhere), nor has a space without its scenario; at a margin that puts two depots' circles
+    across one section, both crossings come, sorted."""
     sc = load_scenario("scenario2")
     sp = ParamSpace.of(sc)
     net, reach = sp.network, sc.uav.range_km
@@ -1443,14 +1444,24 @@ def test_a_range_edge_is_where_a_depot_leaves_the_uavs_range_less_the_margin() -
     for name in ("scenario1", "scenario3"):
         assert ParamSpace.of(load_scenario(name)).stop_edges == ((), ())
     assert replace(sp, scenario=None).stop_edges == ((), ())
+    # Every depot's crossings, sorted: at 40 % of the range, scenario 1's stop-1 section passes
+    # depot 2 (at 3.23 km) before depot 1 (at 6.97).
+    sp1 = ParamSpace.of(load_scenario("scenario1"))
+    net1, reach1 = sp1.network, sp1.scenario.uav.range_km
+    ends = sp1.range_edges(0, margin=0.6)
+    assert ends == pytest.approx((3.230, 6.971), abs=0.002)
+    for at, depot in zip(ends, (2, 1), strict=True):
+        xy = np.array(net1.xy(RoadPos(sp1.stops[0].branch, at))) - np.array(net1.xy(net1.depot_pos(depot)))
+        assert float(np.hypot(*xy)) == pytest.approx(0.4 * reach1, abs=0.005)
 
 
 def test_the_sweep_probes_a_dialled_depots_range_edges_once_at_priority_1() -> None:
     """Once a depot's first plan is dialled, its stops go to their range edges, one and both
     (w1 at its least, w2 dialled there), at priority 1 and once a depot: here the plans are 30
-    min better for each stop at its edge, so the best comes with both there. A plan whose
-    stops are at their edges already has nothing to probe; a scenario without edges skips the
-    probe (the dial test's second step asks nothing)."""
+    min better for each stop at its edge, so the best comes with both there, and a better plan
+    of the depot found later is not probed again. A stop within NEAR_EDGE of its section from
+    its edge stays; a plan whose stops are at their edges has nothing to probe; a scenario
+    without edges skips the probe (the dial test's second step asks nothing)."""
     sp = ParamSpace.of(load_scenario("scenario2"))
     edges = [e for (e,) in sp.stop_edges]
     lo, hi = sp.road_bounds()
@@ -1467,6 +1478,7 @@ def test_the_sweep_probes_a_dialled_depots_range_edges_once_at_priority_1() -> N
     agent.step(ctx)  # the dial: w2 to 8, w1 to 2
     assert min(m.objective_min for m in ctx.population() if m.feasible) == 70.0
     asked, rounds = len(ctx.asked), recorded_rounds(ctx)
+    ctx.priority = 0  # the probe sets its own
     agent.step(ctx)
     best = ctx.population()[0]
     r = sp.to_road(best.params)
@@ -1477,9 +1489,24 @@ def test_the_sweep_probes_a_dialled_depots_range_edges_once_at_priority_1() -> N
     e1, e2 = np.round(edges, 6)
     assert probed == {(e1, s2), (s1, e2), (e1, e2)}
     assert rounds and all(p == 1 for _, p in rounds) and agent.edged == {3.0}
+    # A better plan of depot 3 off its edges, found later (the pool's score, not the fake's):
+    # not probed (once a depot), and the run has not stalled.
+    later = sp.from_road(np.array([base[0], base[1], 2.0, 8.0, 3.0]))
+    ctx.members["later"] = member("later", later, 5.0, eval_index=101)
     asked = len(ctx.asked)
     agent.step(ctx)
-    assert len(ctx.asked) == asked  # probed once; the run has not stalled
+    assert len(ctx.asked) == asked
+    # A dialled plan with a long w1 and stop 1 at 3 % of its section from its edge (within
+    # NEAR_EDGE): stop 2 alone moves, every probe's w1 at its least.
+    near = edges[0] - 0.03 * (hi[0] - lo[0])
+    x = sp.from_road(np.array([near, base[1], 20.0, 20.0, 3.0]))
+    ctx = FakeContext(sp, at_edges, members={"n": member("n", x, at_edges(x)[0])})
+    agent = StopSweepImprover()
+    agent.dialled.add(3.0)
+    agent.step(ctx)
+    roads = np.array([sp.to_road(a) for a in ctx.asked])
+    assert len(roads) and roads[:, 0] == pytest.approx(near, abs=1e-6)
+    assert roads[:, 1] == pytest.approx(edges[1], abs=1e-6) and set(roads[:, 2]) == {lo[2]}
     # A dialled plan with both stops at their edges: nothing to probe.
     ctx = FakeContext(sp, at_edges, members={"b": member("b", best.params, 10.0)})
     agent = StopSweepImprover()

@@ -15,9 +15,10 @@ from scenarios.geometry import RoadNetwork, RoadPos
 from scenarios.model import Scenario, StopRange
 
 DEPOT = 6  # the integer gene
-# A range edge (``ParamSpace.range_edges``) this fraction of the UAV's range inside it (145 m of
-# its 14.5 km): a sortie from a stop to a depot visits targets too. Chosen knowing scenario 2's
-# band of good stop-1 points, 8.2-8.6 km where its edge is at 8.63.
+# A range edge (``ParamSpace.range_edges``) lies this fraction of the UAV's range inside the rim,
+# where a depot is exactly the range away (145 m of its 14.5 km): a sortie from a stop to a depot
+# visits targets too. Chosen knowing scenario 2's band of good stop-1 points, 8.2-8.6 km where
+# its rim is at 8.63 (its edge at 8.48).
 EDGE_MARGIN = 0.01
 
 
@@ -105,12 +106,13 @@ class ParamSpace:
         return best
 
     def range_edges(self, stop: int, margin: float = EDGE_MARGIN, samples: int = 1000) -> tuple[float, ...]:
-        """The road points (km along stop ``stop``'s section, 0 or 1) where a depot comes within
-        the UAV's range less ``margin`` of it, as the crow flies: each crossing of that distance
-        along the section, on the in-range side by the margin, sorted (none without a scenario).
-        Why: a sortie from a stop that ends at a depot fits one battery only on the near side
-        of such a point, and scenario 2's best plans sit at two of them (``sweep``'s
-        ``probe_edges``); computed from the roads alone."""
+        """The range edges of stop ``stop`` (0 or 1): the points of its section (km along it)
+        where a depot's distance as the crow flies crosses the UAV's range less ``margin``, each
+        crossing of every depot, sorted (none without a scenario). The rim, where the depot is
+        the range away, lies the margin beyond, on the side away from the depot. Why: a sortie
+        from a stop that ends at a depot fits one battery only on the near side of the rim, and
+        scenario 2's best plans sit at two of them (``sweep``'s ``probe_edges``); computed from
+        the roads alone."""
         if self.scenario is None:
             return ()
         lo, hi = self.network.section(self.stops[stop])
@@ -121,9 +123,10 @@ class ParamSpace:
         xy = np.stack([np.interp(s, line.s, line.xy[:, 0]), np.interp(s, line.s, line.xy[:, 1])], axis=1)
         reach = self.scenario.uav.range_km * (1.0 - margin)
         edges = []
-        for depot in (1, 2, 3):
+        for depot in range(int(self.low[DEPOT]), int(self.high[DEPOT]) + 1):
             d = np.hypot(*(xy - np.array(self.network.xy(self.network.depot_pos(depot)))).T) - reach
-            for i in np.nonzero(np.sign(d[:-1]) * np.sign(d[1:]) < 0)[0]:
+            inside = d <= 0  # a sample exactly at the distance counts as inside, so no crossing is missed
+            for i in np.nonzero(inside[:-1] != inside[1:])[0]:
                 f = d[i] / (d[i] - d[i + 1])  # linear between the two samples either side
                 edges.append(float(s[i] + f * (s[i + 1] - s[i])))
         return tuple(sorted(edges))

@@ -96,21 +96,22 @@ comparison); asynchronous runs, dev seeds 100-104: 5 of 5 reached it (finals 35.
 target after a median 223 evaluations), against 0 of 5 without the scout (91.25-91.29).
 
 After its dial, each depot's best has its stops probed at their range edges (``probe_edges``):
-the road points where a depot goes out of the UAV's range as the crow flies, 1 % of the range
-inside (``ParamSpace.range_edges``), one stop moved and both, each point's w1 at its least and
-w2 dialled, at priority 1. Why: on scenario 2 both of the runs' regions are such edges, found
-by reading the UAV's routes (``ateams evaluate --route``): the plateau's stop 2 sits under the
-cliff where depot 1 leaves the range from stop 2 (10.87 km), and the basin's best plan flies from
-stop 1 to depot 1 on 285.4 kJ of the battery's 287.7 (its band of stop 1, 8.2-8.6 km, ends at
-that edge, 8.63), then from stop 2 over three targets to depot 3 on 285.4. Before it, the
-plateau came from the NM's walk along stop 2 (a minute per 250 m) or a sweep's pass after the
-stall, and a stop-2 pass from a plateau member whose stop 1 had drifted out of the band found
-nothing. Scenarios 1 and 3 have no edge on either section (each depot in range all along it,
-or nowhere), so nothing changes there. Asynchronous runs, dev seeds 100-104, against the code
-before the same hour: scenario 2's plateau (26.2 min) after 42/43/29/43/44 evaluations against
-139/69/30/120/85, its basin (5 min) after 52/398/157/149/119 against 187/264/140/315/273, within
-a minute of the best found after 192/605/273/249/435 against 330/264/295/315/273 (the finals
-0.03-0.48 against 0.06-0.57).
+the road points where a depot's distance as the crow flies crosses the UAV's range less 1 %
+(``ParamSpace.range_edges``: 1 % inside the rim, where the depot is the range away), one stop
+moved and both, each point's w1 at its least and w2 dialled, at priority 1. Why: on scenario 2
+both of the runs' regions sit at such rims, found by reading the UAV's routes (``ateams evaluate
+--route``): the plateau's stop 2 sits under the cliff at the rim where depot 1 leaves the range
+from stop 2 (10.87 km), and the basin's best plan flies from stop 1 to depot 1 on 285.4 kJ of
+the battery's 287.7 (its band of stop 1, 8.2-8.6 km, ends at that rim, 8.63), then from stop 2
+over three targets to depot 3 on 285.4. Before it, the plateau came from the NM's walk along
+stop 2 (a minute per 250 m) or a sweep's pass after the stall, and a stop-2 pass from a plateau
+member whose stop 1 had drifted out of the band found nothing. Scenarios 1 and 3 have no edge on
+either section (each depot in range all along it, or nowhere), so nothing changes there.
+Asynchronous runs, dev seeds 100-104, against the code before the same hour: scenario 2's
+plateau (the target 26.2 min) after 42/43/29/43/44 evaluations against 139/69/30/120/85, its
+basin (5 min) after 52/398/157/149/119 against 187/264/140/315/273, within a minute of the best
+found after 192/605/273/249/435 against 330/264/295/315/273 (the finals 0.03-0.48 against
+0.06-0.57).
 """
 
 from __future__ import annotations
@@ -132,8 +133,8 @@ STALL_MIN = 1.0  # progress smaller than this (the comparison's tolerance) is a 
 W = {0: 2, 1: 3}  # road coordinates: stop i's own wait
 DIAL_TOGETHER = 2  # waits a round of a dial, side by side (two workers' worth)
 SCOUT_KM = 0.6  # a scout's grid: its points at most this far apart along either stop
-NEAR_EDGE = 0.05  # of a section: a stop this near a range edge is at it already (``probe_edges``)
 SCOUT_MAX = 16  # and at most this many along one (a long section gets a coarser grid)
+NEAR_EDGE = 0.05  # of a section: a stop this near a range edge is at it already (``probe_edges``)
 
 
 class _Stopped(Exception):
@@ -280,7 +281,7 @@ class StopSweepImprover:
         Why: a sortie that ends at a depot fits a battery only inside such an edge, and scenario
         2's best plans have both stops inside theirs: its plateau's stop 2 under the cliff at
         10.87 km, where depot 1 goes out of range, and its basin's stop 1 at 8.2-8.6 km, where
-        the edge is 8.63 (the basin's best plan flies stop 1 to depot 1 on 285.4 kJ of the
+        the rim is 8.63 (the basin's best plan flies stop 1 to depot 1 on 285.4 kJ of the
         battery's 287.7)."""
         r = ctx.space.to_road(m.params)
         lo, hi = ctx.space.road_bounds()
@@ -464,7 +465,7 @@ class StopSweepImprover:
 
 @contextlib.contextmanager
 def marked(done: set[float], depot: float) -> Iterator[None]:
-    """``depot`` in ``done`` (dialled, scouted) from the start of the work inside; taken out
+    """``depot`` in ``done`` (dialled, edged, scouted) from the start of the work inside; taken out
     again if that work fails but by the run's stop. Why: a store silent too long raises
     TimeoutError mid-work, which the agent's loop retries; marked, the depot was never dialled
     or scouted again."""
