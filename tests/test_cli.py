@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -174,6 +175,21 @@ def test_every_command_has_help_with_an_example() -> None:
     for cmd in (*([c] for c in commands), ["scenarios"], ["scenarios", "show"]):
         r = run(*cmd, "--help")
         assert r.returncode == 0 and "Example: ateams" in r.stdout, cmd
+
+
+def test_a_commands_help_is_wrapped_to_the_terminal_not_to_its_source() -> None:
+    """A docstring's paragraph wrapped at the source's width broke again at 80 columns, leaving
+    half-empty lines ("..., it first" alone); reflowed, every line of it but its last is filled."""
+    r = subprocess.run(
+        [*ATEAMS, "report", "--help"], capture_output=True, text=True, env={**os.environ, "COLUMNS": "80"}
+    )
+    lines = [ln.strip() for ln in r.stdout.splitlines()]
+    start = next(i for i, ln in enumerate(lines) if ln.startswith("Given a store's database"))
+    paragraph = lines[start : lines.index("", start)]
+    assert len(paragraph) >= 3 and all(len(ln) >= 70 for ln in paragraph[:-1]), paragraph
+    assert " ".join(paragraph).startswith(
+        "Given a store's database (a run started with ateams store, even one"
+    )
 
 
 def test_run_refuses_to_overwrite_a_recorded_run(tmp_path: Path) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 import logging
 import os
@@ -764,6 +765,20 @@ def given_value(opts: list[str], argv: list[str]) -> str | None:
             elif arg.startswith(f"{opt}="):
                 value = arg[len(opt) + 1 :]
     return value
+
+
+def reflow_help(*apps: typer.Typer) -> None:
+    """Each command's help from its docstring, a paragraph a line: typer's rich help keeps the
+    line breaks inside a paragraph, so a docstring wrapped at the source's width broke again at
+    a terminal's (``ateams report --help`` at 80 columns: "... it first" alone on a line)."""
+    for a in apps:
+        for c in a.registered_commands:
+            if c.help is None and c.callback is not None and c.callback.__doc__:
+                paragraphs = inspect.cleandoc(c.callback.__doc__).split("\n\n")
+                c.help = "\n\n".join(" ".join(p.split()) for p in paragraphs)
+
+
+reflow_help(app, scenarios_app)
 
 
 def main() -> None:
