@@ -8,7 +8,7 @@ objective, feasible rate (of evaluated plans), and the wall time and evaluations
 1% or 1 minute (whichever is larger) of the best objective any method found on that scenario.
 
     python -m bench.compare --quick          # scenario 3, one seed, small budgets: under a minute (32 s here)
-    python -m bench.compare                  # 3 scenarios x 5 seeds: about 50 min on two cores
+    python -m bench.compare                  # 3 scenarios x 5 seeds: 21-75 min on two cores (by the hour)
 """
 
 from __future__ import annotations
