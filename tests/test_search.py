@@ -1418,6 +1418,13 @@ def test_closing_guesses_within_the_interval(
     assert closing(below, above, gap, together) == asked
 
 
+def depot_distance_km(sp: ParamSpace, stop: int, s: float, depot: int) -> float:
+    """How far ``depot`` is, as the crow flies, from the point ``s`` km along stop ``stop``'s road."""
+    net = sp.network
+    here = np.array(net.xy(RoadPos(sp.stops[stop].branch, s)))
+    return float(np.hypot(*(here - np.array(net.xy(net.depot_pos(depot))))))
+
+
 def test_a_range_edge_is_where_a_depot_leaves_the_uavs_range_less_the_margin() -> None:
     """On scenario 2 depot 1 goes out of the UAV's range along both stops' sections (at 8.63 and
     10.87 km); each edge sits the margin inside, where depot 1 is 99 % of the range away, on the
@@ -1427,12 +1434,10 @@ def test_a_range_edge_is_where_a_depot_leaves_the_uavs_range_less_the_margin() -
     sc = load_scenario("scenario2")
     sp = ParamSpace.of(sc)
     net, reach = sp.network, sc.uav.range_km
-    depot1 = np.array(net.xy(net.depot_pos(1)))
     for stop, at in ((0, 8.633), (1, 10.867)):
-        branch = sp.stops[stop].branch
 
-        def away(s: float, branch: str = branch) -> float:
-            return float(np.hypot(*(np.array(net.xy(RoadPos(branch, s))) - depot1)))
+        def away(s: float, stop: int = stop) -> float:
+            return depot_distance_km(sp, stop, s, 1)
 
         ((edge,), (rim,)) = sp.range_edges(stop), sp.range_edges(stop, margin=0.0)
         lo, hi = net.section(sp.stops[stop])
@@ -1447,12 +1452,12 @@ def test_a_range_edge_is_where_a_depot_leaves_the_uavs_range_less_the_margin() -
     # Every depot's crossings, sorted: at 40 % of the range, scenario 1's stop-1 section passes
     # depot 2 (at 3.23 km) before depot 1 (at 6.97).
     sp1 = ParamSpace.of(load_scenario("scenario1"))
-    net1, reach1 = sp1.network, sp1.scenario.uav.range_km
     ends = sp1.range_edges(0, margin=0.6)
     assert ends == pytest.approx((3.230, 6.971), abs=0.002)
     for at, depot in zip(ends, (2, 1), strict=True):
-        xy = np.array(net1.xy(RoadPos(sp1.stops[0].branch, at))) - np.array(net1.xy(net1.depot_pos(depot)))
-        assert float(np.hypot(*xy)) == pytest.approx(0.4 * reach1, abs=0.005)
+        assert depot_distance_km(sp1, 0, at, depot) == pytest.approx(
+            0.4 * sp1.scenario.uav.range_km, abs=0.005
+        )
 
 
 def test_the_sweep_probes_a_dialled_depots_range_edges_once_at_priority_1() -> None:

@@ -58,7 +58,7 @@ class GAImprover:
         mutate[DEPOT] = False
         child = child + mutate * rng.normal(0.0, MUTATION_SIGMA, 7) * space.span
         if rng.random() < DEPOT_MUTATION:
-            child[DEPOT] = rng.choice([d for d in (1, 2, 3) if d != round(child[DEPOT])])
+            child[DEPOT] = rng.choice([d for d in space.depots if d != round(child[DEPOT])])
         return space.clip(space.reflect(child))
 
     @staticmethod

@@ -105,6 +105,11 @@ class ParamSpace:
             raise ValueError("first_within_energy: no plans")
         return best
 
+    @property
+    def depots(self) -> range:
+        """The start depots the space allows, as integers (the depot gene's bounds)."""
+        return range(int(self.low[DEPOT]), int(self.high[DEPOT]) + 1)
+
     def range_edges(self, stop: int, margin: float = EDGE_MARGIN, samples: int = 1000) -> tuple[float, ...]:
         """The range edges of stop ``stop`` (0 or 1): the points of its section (km along it)
         where a depot's distance as the crow flies crosses the UAV's range less ``margin``, each
@@ -123,7 +128,7 @@ class ParamSpace:
         xy = np.stack([np.interp(s, line.s, line.xy[:, 0]), np.interp(s, line.s, line.xy[:, 1])], axis=1)
         reach = self.scenario.uav.range_km * (1.0 - margin)
         edges = []
-        for depot in range(int(self.low[DEPOT]), int(self.high[DEPOT]) + 1):
+        for depot in self.depots:
             d = np.hypot(*(xy - np.array(self.network.xy(self.network.depot_pos(depot)))).T) - reach
             inside = d <= 0  # a sample exactly at the distance counts as inside, so no crossing is missed
             for i in np.nonzero(inside[:-1] != inside[1:])[0]:

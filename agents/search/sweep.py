@@ -298,8 +298,7 @@ class StopSweepImprover:
     def to_scout(self, pop: list[Member], ctx: Context) -> float | None:
         """A depot with no feasible member in the pool, not scouted yet (None if none)."""
         feasible = {m.params[DEPOT] for m in pop if m.feasible}
-        depots = range(int(ctx.space.low[DEPOT]), int(ctx.space.high[DEPOT]) + 1)
-        return next((float(d) for d in depots if d not in feasible and d not in self.scouted), None)
+        return next((float(d) for d in ctx.space.depots if d not in feasible and d not in self.scouted), None)
 
     def scout(self, depot: float, ctx: Context) -> None:
         """A grid over both stops of ``depot``, every point at the longest waits within the UGV's
